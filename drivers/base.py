@@ -1,0 +1,219 @@
+"""The driver interfaces: analog input, analog output, amplifier, and timing.
+
+Every backend (``drivers.sim``, ``drivers.nidaq``, ``drivers.canamp``, or a lab's own package
+registered under the entry-point group ``labrig.drivers``) implements these small abstract classes.
+They speak volts at the DAQ terminals (inputs and outputs) and volts at the amplifier output
+(amplifier); logical channel names, units and safety limits live one layer up, in ``labrig.rig``.
+
+Arrays are ``float64`` and shaped ``(samples, channels)``; a single sample is shaped ``(channels,)``.
+Nothing in this package imports ``labrig``.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class DriverError(RuntimeError):
+    """A backend could not do what it was asked (device missing, bad rate, hardware error)."""
+
+
+class FaultError(DriverError):
+    """The hardware reported a condition that must stop the run (amplifier fault, over-range)."""
+
+
+class TimingMode(enum.Enum):
+    """How the shared sample clock runs.
+
+    ``FINITE``: a fixed number of samples per channel, then stop.
+    ``CONTINUOUS``: a buffered stream until stopped.
+    ``SINGLE_POINT``: hardware-timed single point, one sample per clock tick, for a control loop.
+    """
+
+    FINITE = "finite"
+    CONTINUOUS = "continuous"
+    SINGLE_POINT = "single_point"
+
+
+@dataclass(frozen=True)
+class Timing:
+    """One sample clock shared by the inputs and outputs of a DAQ.
+
+    ``samples_per_channel`` is the record length in ``FINITE`` mode and the buffer size hint in
+    ``CONTINUOUS`` mode. ``paced`` asks a simulated backend to follow the wall clock (real hardware
+    is always paced by its own clock).
+    """
+
+    mode: TimingMode
+    sample_rate_hz: float
+    samples_per_channel: int | None = None
+    paced: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.sample_rate_hz > 0 and np.isfinite(self.sample_rate_hz)):
+            raise ValueError(f"sample_rate_hz must be a positive number, got {self.sample_rate_hz!r}")
+        if self.mode is TimingMode.FINITE and not self.samples_per_channel:
+            raise ValueError("FINITE timing needs samples_per_channel > 0")
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """A physical channel of a DAQ: the backend's own name and its range in volts."""
+
+    physical: str
+    range_v: tuple[float, float] = (-10.0, 10.0)
+    terminal: str = "default"
+
+
+class AnalogInput(ABC):
+    """Analog input channels sampled on the DAQ's clock, in volts at the terminals."""
+
+    channels: tuple[str, ...]
+    range_v: tuple[tuple[float, float], ...]
+    sample_rate_hz: float
+
+    @abstractmethod
+    def read_into(self, buffer: np.ndarray) -> int:
+        """Fill ``buffer`` (shape ``(n, channels)``, float64) with the next ``n`` samples.
+
+        Returns the number of samples written. Allocates nothing on the hot path.
+        """
+
+    def read(self, n: int) -> np.ndarray:
+        """Return the next ``n`` samples as a new ``(n, channels)`` array."""
+        buffer = np.empty((n, len(self.channels)))
+        got = self.read_into(buffer)
+        return buffer[:got]
+
+    @abstractmethod
+    def read_sample(self) -> np.ndarray:
+        """Return one sample per channel (single-point mode), shape ``(channels,)``."""
+
+    @property
+    @abstractmethod
+    def over_range(self) -> np.ndarray:
+        """Per channel: whether any sample since the last call to ``clear_over_range`` clipped."""
+
+    @abstractmethod
+    def clear_over_range(self) -> None:
+        """Reset the over-range flags."""
+
+
+class AnalogOutput(ABC):
+    """Analog output channels updated on the DAQ's clock, in volts at the terminals."""
+
+    channels: tuple[str, ...]
+    range_v: tuple[tuple[float, float], ...]
+    sample_rate_hz: float
+
+    @abstractmethod
+    def write(self, block: np.ndarray) -> int:
+        """Queue ``block`` (shape ``(n, channels)``) for output; returns samples accepted."""
+
+    @abstractmethod
+    def write_sample(self, values: np.ndarray) -> None:
+        """Write one sample per channel (single-point mode), shape ``(channels,)``."""
+
+
+class Fault(enum.IntFlag):
+    """Fault flags an amplifier channel can report."""
+
+    NONE = 0
+    OUTPUT_TRIP = 1
+    OVER_TEMPERATURE = 2
+    OVER_CURRENT = 4
+    HEARTBEAT_LOST = 8
+    BUS_OFF = 16
+    COMMAND_FAILED = 32
+
+
+@dataclass
+class AmplifierStatus:
+    """A snapshot of an amplifier's state, per channel."""
+
+    enabled: np.ndarray
+    faults: list[Fault]
+    output_v: np.ndarray | None = None
+    current_a: np.ndarray | None = None
+    temperature_c: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return all(f == Fault.NONE for f in self.faults)
+
+
+class Amplifier(ABC):
+    """A multi-channel piezo amplifier: gain in V/V, output limits in volts, enable, status."""
+
+    channels: tuple[str, ...]
+
+    @property
+    @abstractmethod
+    def gain_v_per_v(self) -> np.ndarray:
+        """Voltage gain per channel, volts at the patch per volt at the amplifier input."""
+
+    @property
+    @abstractmethod
+    def limits_v(self) -> np.ndarray:
+        """Output limits per channel, shape ``(channels, 2)``: (low, high) in volts."""
+
+    @abstractmethod
+    def set_limits(self, limits_v: np.ndarray) -> None:
+        """Program the output limits per channel (shape ``(channels, 2)``)."""
+
+    @abstractmethod
+    def enable(self) -> None:
+        """Enable every channel's output stage."""
+
+    @abstractmethod
+    def disable(self) -> None:
+        """Disable every channel's output stage (outputs go to 0 V)."""
+
+    @abstractmethod
+    def status(self) -> AmplifierStatus:
+        """The latest status of every channel."""
+
+    def close(self) -> None:
+        """Release the device; the default disables the outputs."""
+        self.disable()
+
+
+class Daq(ABC):
+    """A DAQ device: analog inputs and outputs on one shared sample clock and start trigger."""
+
+    @abstractmethod
+    def configure(
+        self,
+        timing: Timing,
+        inputs: dict[str, ChannelSpec],
+        outputs: dict[str, ChannelSpec],
+    ) -> tuple[AnalogInput, AnalogOutput]:
+        """Set up input and output channels (keys are the names the readers report) on ``timing``."""
+
+    @abstractmethod
+    def start(self) -> None:
+        """Start inputs and outputs together on the shared trigger."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop the clock; outputs are driven to 0 V."""
+
+    @property
+    def late_samples(self) -> int:
+        """Samples that missed their clock tick since ``start`` (paced and single-point modes)."""
+        return 0
+
+    def close(self) -> None:
+        """Release the device; the default stops it."""
+        self.stop()
+
+    def __enter__(self) -> Daq:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,1 @@
+"""Sub-commands of ``labrig``: one module each, discovered by :func:`labrig.cli.build_parser`."""
