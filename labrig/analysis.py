@@ -1,0 +1,201 @@
+"""Offline analysis used by the experiment scripts and by users on run files in a notebook.
+
+Plain functions over numpy arrays and ``control.StateSpace`` models: the amplitude of a sinusoid at a
+known frequency, the reduction between two amplitudes, Bode data, impulse-response metrics and modal
+tables.
+
+Example::
+
+    >>> import numpy as np
+    >>> fs = 5000.0
+    >>> t = np.arange(0, 1, 1 / fs)
+    >>> a, phase = amplitude_at(2.0 * np.sin(2 * np.pi * 80 * t), fs, 80.0)
+    >>> round(a, 6)
+    2.0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+
+def whole_period_window(n_samples: int, sample_rate_hz: float, frequency_hz: float) -> int:
+    """Samples in the longest window of at most ``n_samples`` that holds whole periods of
+    ``frequency_hz`` (rounded to the nearest sample); at least one period is required."""
+    periods = int(np.floor(n_samples * frequency_hz / sample_rate_hz))
+    if periods < 1:
+        raise ValueError(
+            f"the record of {n_samples} samples at {sample_rate_hz} Hz is shorter than one period "
+            f"of {frequency_hz} Hz"
+        )
+    return min(n_samples, int(round(periods * sample_rate_hz / frequency_hz)))
+
+
+def amplitude_at(
+    signal: np.ndarray,
+    sample_rate_hz: float,
+    frequency_hz: float,
+    t_start_s: float | None = None,
+    t_stop_s: float | None = None,
+) -> tuple[float, float]:
+    """Peak amplitude and phase (rad, of a cosine) of the component of ``signal`` at ``frequency_hz``.
+
+    Lock-in (single-bin discrete Fourier transform) over the longest window of whole periods inside
+    ``[t_start_s, t_stop_s)`` (seconds from the first sample), after removing the window's mean, so
+    there is no leakage from the sinusoid itself. ``signal`` is 1-D (samples,).
+    """
+    x = np.asarray(signal, dtype=float)
+    if x.ndim != 1:
+        raise ValueError(f"signal must be one-dimensional (samples,), got shape {x.shape}")
+    if not (sample_rate_hz > 0 and frequency_hz > 0):
+        raise ValueError("sample_rate_hz and frequency_hz must be positive")
+    if frequency_hz >= sample_rate_hz / 2:
+        raise ValueError(
+            f"frequency_hz={frequency_hz} is at or above the Nyquist frequency {sample_rate_hz / 2}"
+        )
+    i0 = 0 if t_start_s is None else int(round(t_start_s * sample_rate_hz))
+    i1 = x.size if t_stop_s is None else int(round(t_stop_s * sample_rate_hz))
+    if not 0 <= i0 < i1 <= x.size:
+        raise ValueError(
+            f"the window [{t_start_s}, {t_stop_s}) s lies outside the record of "
+            f"{x.size / sample_rate_hz:.6g} s"
+        )
+    n = whole_period_window(i1 - i0, sample_rate_hz, frequency_hz)
+    seg = x[i0 : i0 + n] - x[i0 : i0 + n].mean()
+    k = np.arange(n)
+    phasor = np.exp(-2j * np.pi * frequency_hz * (i0 + k) / sample_rate_hz)
+    z = 2.0 * np.dot(seg, phasor) / n
+    return float(abs(z)), float(np.angle(z))
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """How much a controller reduced an amplitude: ``after / before`` as a percentage and in dB."""
+
+    before: float
+    after: float
+
+    @property
+    def percent(self) -> float:
+        """``100 (1 - after / before)``: 80 means the amplitude fell to a fifth."""
+        return 100.0 * (1.0 - self.after / self.before)
+
+    @property
+    def db(self) -> float:
+        """``20 log10(after / before)``: negative when the amplitude fell."""
+        return 20.0 * float(np.log10(self.after / self.before))
+
+
+def reduction(before: float, after: float) -> Reduction:
+    """The reduction from amplitude ``before`` to amplitude ``after`` (both positive)."""
+    if not before > 0:
+        raise ValueError(f"before must be a positive amplitude, got {before!r}")
+    if not after >= 0:
+        raise ValueError(f"after must be a non-negative amplitude, got {after!r}")
+    return Reduction(float(before), float(after))
+
+
+def bode_data(
+    sys: control.StateSpace | control.TransferFunction,
+    frequencies_hz: np.ndarray,
+    input: int | str = 0,
+    output: int | str = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Magnitude (dB) and unwrapped phase (degrees) of one channel at ``frequencies_hz``.
+
+    ``input`` and ``output`` are indices or the model's signal names.
+    """
+    f = np.asarray(frequencies_hz, dtype=float)
+    i = _index(sys.input_labels, input, "input")
+    o = _index(sys.output_labels, output, "output")
+    resp = control.frequency_response(sys, 2 * np.pi * f, squeeze=False)
+    g = np.asarray(resp.complex)[o, i, :]
+    with np.errstate(divide="ignore"):
+        mag_db = 20 * np.log10(np.abs(g))
+    return mag_db, np.degrees(np.unwrap(np.angle(g)))
+
+
+def _index(labels: list[str], which: int | str, what: str) -> int:
+    if isinstance(which, str):
+        if which not in labels:
+            raise ValueError(f"{what} {which!r} is not one of the model's {what}s {labels}")
+        return labels.index(which)
+    if not 0 <= which < len(labels):
+        raise ValueError(f"{what} index {which} is out of range for {len(labels)} {what}s")
+    return int(which)
+
+
+@dataclass(frozen=True)
+class ImpulseMetrics:
+    """Peak absolute value, its time, and the settling time to a fraction of the peak."""
+
+    peak: float
+    peak_time_s: float
+    settling_time_s: float
+    settle_fraction: float
+
+
+def impulse_metrics(t: np.ndarray, y: np.ndarray, settle_fraction: float = 0.01) -> ImpulseMetrics:
+    """Metrics of an impulse response ``y(t)`` (1-D arrays of equal length).
+
+    The settling time is the last time ``|y|`` exceeds ``settle_fraction`` times its peak (1 % by
+    default); ``inf`` when the response is still above that level at the end of the record.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.abs(np.asarray(y, dtype=float))
+    if t.shape != y.shape or t.ndim != 1 or t.size < 2:
+        raise ValueError(f"t and y must be 1-D of equal length >= 2, got {t.shape} and {y.shape}")
+    if not 0 < settle_fraction < 1:
+        raise ValueError(f"settle_fraction must lie in (0, 1), got {settle_fraction}")
+    k = int(np.argmax(y))
+    peak = float(y[k])
+    if peak == 0:
+        return ImpulseMetrics(0.0, float(t[0]), float(t[0]), settle_fraction)
+    last = int(np.flatnonzero(y > settle_fraction * peak)[-1])
+    settling = float("inf") if last == y.size - 1 else float(t[last + 1])
+    return ImpulseMetrics(peak, float(t[k]), settling, settle_fraction)
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode of a linear model: natural frequency (Hz) and damping ratio."""
+
+    frequency_hz: float
+    damping: float
+
+
+def modal_table(sys: control.StateSpace, max_frequency_hz: float | None = None) -> list[Mode]:
+    """The oscillatory modes of ``sys`` (one per complex-conjugate pair), by ascending frequency.
+
+    Discrete poles ``z`` are mapped with ``s = log(z) / dt``. Real poles are not listed.
+    """
+    poles = np.linalg.eigvals(np.asarray(sys.A)) if np.size(sys.A) else np.array([])
+    if sys.isdtime(strict=True):
+        poles = np.log(poles.astype(complex)) / sys.dt
+    modes = []
+    for p in poles:
+        if p.imag <= 0:
+            continue
+        wn = abs(p)
+        modes.append(Mode(float(wn / (2 * np.pi)), float(-p.real / wn)))
+    modes.sort(key=lambda m: m.frequency_hz)
+    if max_frequency_hz is not None:
+        modes = [m for m in modes if m.frequency_hz <= max_frequency_hz]
+    return modes
+
+
+def frequency_shifts(
+    reference: list[Mode], modified: list[Mode]
+) -> list[tuple[float, float, float]]:
+    """For each reference mode, the nearest mode of ``modified``: (f_ref Hz, f_new Hz, shift %)."""
+    out = []
+    new = np.array([m.frequency_hz for m in modified])
+    for m in reference:
+        if new.size == 0:
+            raise ValueError("modified has no modes to compare with")
+        f = float(new[np.argmin(np.abs(new - m.frequency_hz))])
+        out.append((m.frequency_hz, f, 100.0 * (f - m.frequency_hz) / m.frequency_hz))
+    return out
