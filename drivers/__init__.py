@@ -4,8 +4,8 @@ Backends are chosen by name through :mod:`drivers.registry`. This package knows 
 """
 
 from drivers.base import (
-    AmplifierStatus,
     Amplifier,
+    AmplifierStatus,
     AnalogInput,
     AnalogOutput,
     ChannelSpec,

@@ -5,7 +5,8 @@ registered under the entry-point group ``labrig.drivers``) implements these smal
 They speak volts at the DAQ terminals (inputs and outputs) and volts at the amplifier output
 (amplifier); logical channel names, units and safety limits live one layer up, in ``labrig.rig``.
 
-Arrays are ``float64`` and shaped ``(samples, channels)``; a single sample is shaped ``(channels,)``.
+Arrays are ``float64`` and shaped ``(samples, channels)``; a single sample is shaped
+``(channels,)``.
 Nothing in this package imports ``labrig``.
 """
 
@@ -55,7 +56,9 @@ class Timing:
 
     def __post_init__(self) -> None:
         if not (self.sample_rate_hz > 0 and np.isfinite(self.sample_rate_hz)):
-            raise ValueError(f"sample_rate_hz must be a positive number, got {self.sample_rate_hz!r}")
+            raise ValueError(
+                f"sample_rate_hz must be a positive number, got {self.sample_rate_hz!r}"
+            )
         if self.mode is TimingMode.FINITE and not self.samples_per_channel:
             raise ValueError("FINITE timing needs samples_per_channel > 0")
 
@@ -193,7 +196,7 @@ class Daq(ABC):
         inputs: dict[str, ChannelSpec],
         outputs: dict[str, ChannelSpec],
     ) -> tuple[AnalogInput, AnalogOutput]:
-        """Set up input and output channels (keys are the names the readers report) on ``timing``."""
+        """Set up input and output channels (keys: the names the readers report) on ``timing``."""
 
     @abstractmethod
     def start(self) -> None:

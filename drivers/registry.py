@@ -2,8 +2,8 @@
 
 A backend is a module (or any object) with ``open_daq(settings: dict, **context) -> Daq`` and/or
 ``open_amplifier(settings: dict, **context) -> Amplifier``. ``settings`` is the backend's table from
-the calibration file; ``context`` carries what the rig layer knows (for instance the simulated DAQ an
-amplifier should act on). Register one in a package's ``pyproject.toml``::
+the calibration file; ``context`` carries what the rig layer knows (for instance the simulated DAQ
+an amplifier should act on). Register one in a package's ``pyproject.toml``::
 
     [project.entry-points."labrig.drivers"]
     mydaq = "mylab.mydaq"
@@ -26,7 +26,7 @@ _registered: dict[str, Any] = {}
 
 
 def register(name: str, backend: Any) -> None:
-    """Register ``backend`` (a module or object with ``open_daq``/``open_amplifier``) as ``name``."""
+    """Register ``backend`` (an object with ``open_daq`` and/or ``open_amplifier``) as ``name``."""
     _registered[name] = backend
 
 

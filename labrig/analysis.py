@@ -1,7 +1,8 @@
 """Offline analysis used by the experiment scripts and by users on run files in a notebook.
 
-Plain functions over numpy arrays and ``control.StateSpace`` models: the amplitude of a sinusoid at a
-known frequency, the reduction between two amplitudes, Bode data, impulse-response metrics and modal
+Plain functions over numpy arrays and ``control.StateSpace`` models: the amplitude of a sinusoid at
+a known frequency, the reduction between two amplitudes, Bode data, impulse-response metrics and
+modal tables.
 tables.
 
 Example::
@@ -41,7 +42,8 @@ def amplitude_at(
     t_start_s: float | None = None,
     t_stop_s: float | None = None,
 ) -> tuple[float, float]:
-    """Peak amplitude and phase (rad, of a cosine) of the component of ``signal`` at ``frequency_hz``.
+    """Peak amplitude and phase (rad, of a cosine) of the component of ``signal`` at
+    ``frequency_hz``.
 
     Lock-in (single-bin discrete Fourier transform) over the longest window of whole periods inside
     ``[t_start_s, t_stop_s)`` (seconds from the first sample), after removing the window's mean, so

@@ -1,4 +1,4 @@
-"""Errors that reach the user: each names the file, the key or the argument, and what was expected."""
+"""Errors that reach the user: each names the file, key or argument, and what was expected."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 class LabrigError(Exception):
-    """Base class of every error labrig reports to a user (the CLI prints it without a traceback)."""
+    """Base of every error labrig reports to a user (the CLI prints it without a traceback)."""
 
 
 class ConfigError(LabrigError, ValueError):

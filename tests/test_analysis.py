@@ -32,7 +32,8 @@ def test_lock_in_rejects_other_frequencies_and_noise():
     fs, f = 5000.0, 80.0
     rng = np.random.default_rng(1)
     t = np.arange(int(10 * fs)) / fs
-    x = 0.3 * np.sin(2 * np.pi * f * t) + 2.0 * np.sin(2 * np.pi * 46.0 * t) + rng.normal(0, 0.5, t.size)
+    x = 0.3 * np.sin(2 * np.pi * f * t) + 2.0 * np.sin(2 * np.pi * 46.0 * t)
+    x += rng.normal(0, 0.5, t.size)
     a, _ = analysis.amplitude_at(x, fs, f)
     # Noise power in one bin of a 10 s record: sigma * 2 / sqrt(N) ~ 0.0045.
     assert a == pytest.approx(0.3, abs=0.02)

@@ -39,9 +39,10 @@ def test_entry_point_backend_is_loaded(monkeypatch):
         def load(self):
             return loaded
 
-    monkeypatch.setattr(
-        registry, "entry_points", lambda group: [FakeEntryPoint()] if group == "labrig.drivers" else []
-    )
+    def fake_entry_points(group):
+        return [FakeEntryPoint()] if group == "labrig.drivers" else []
+
+    monkeypatch.setattr(registry, "entry_points", fake_entry_points)
     try:
         assert drivers.get("lab-amp") is loaded
         assert "lab-amp" in drivers.available()
