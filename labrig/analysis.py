@@ -3,7 +3,6 @@
 Plain functions over numpy arrays and ``control.StateSpace`` models: the amplitude of a sinusoid at
 a known frequency, the reduction between two amplitudes, Bode data, impulse-response metrics and
 modal tables.
-tables.
 
 Example::
 
