@@ -1,0 +1,554 @@
+"""H-infinity norm of a stable LTI system, its peak frequency and the peak singular vectors.
+
+Method: the level-set algorithm of Bruinsma & Steinbuch (1990, "A fast algorithm to compute the
+H-infinity norm of a transfer function matrix") and Boyd & Balakrishnan (1990, "A regularity result
+for the singular values of a transfer matrix and a quadratically convergent algorithm for computing
+its L-infinity norm"), organised for lightly damped systems:
+
+1. every pole's frequency (``|Im p|`` in continuous time, ``|arg z|`` in discrete time), zero,
+   the Nyquist frequency or infinity, and the caller's warm-start frequencies are candidates;
+   ``sigma_max`` is evaluated at all of them at once from a modal (or Schur) factorisation of ``A``
+   computed once;
+2. the best candidates are refined by a safeguarded Newton iteration on ``d sigma_max / d w = 0``
+   (the derivative from the top singular vectors, the curvature from secants);
+3. one eigenvalue solve of the Hamiltonian at the level ``gamma (1 + tol)`` certifies that no
+   frequency exceeds it; if it finds imaginary-axis eigenvalues, ``sigma_max`` is evaluated (and
+   refined) at the midpoints of the intervals they delimit, as in Bruinsma-Steinbuch, and the test
+   is repeated at the new level.
+
+Discrete systems are tested on their bilinear transform ``z = (1 + s) / (1 - s)``, which preserves
+the H-infinity norm and maps ``s = j v`` to ``theta = 2 arctan(v)``; their values are evaluated on
+the unit circle directly.
+
+Frequency convention (the same as :func:`control.linfnorm`): ``omega`` in rad/s; for a discrete
+system with sampling period ``dt`` the point on the unit circle is ``z = exp(j omega dt)``, so
+``0 <= omega <= pi / dt``. A peak at infinite frequency (continuous, ``sigma_max(D)`` is the
+supremum) is reported as ``math.inf``.
+
+Example::
+
+    >>> import control
+    >>> G = control.tf([1.0], [1.0, 0.02, 1.0])          # a 1 % damped mode at 1 rad/s
+    >>> gamma, omega = hinfnorm(control.ss(G))
+    >>> round(gamma, 4), round(omega, 4)
+    (50.0025, 0.9999)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import control
+import numpy as np
+import scipy.linalg
+
+from labrig.synthesis._hamiltonian import balance, imaginary_axis_frequencies
+
+__all__ = [
+    "FrequencyResponse",
+    "freqresp",
+    "hinfnorm",
+    "peak_singular_vectors",
+    "sigma_max_derivative",
+    "sigma_max_gradient",
+]
+
+#: Eigenvector matrices with a 1-norm condition number above this use the Schur form instead.
+_MODAL_COND_MAX = 1e8
+
+
+def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    if not isinstance(sys, control.StateSpace):
+        if isinstance(sys, control.TransferFunction):
+            sys = control.ss(sys)
+        else:
+            raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
+    A = A.reshape(n, n)
+    B = B.reshape(n, -1) if n else np.zeros((0, D.shape[1]))
+    C = C.reshape(-1, n) if n else np.zeros((D.shape[0], 0))
+    dt = sys.dt
+    if dt is None or dt is False or dt == 0:
+        dt = 0.0
+    elif dt is True:
+        dt = 1.0
+    return A, B, C, D, float(dt)
+
+
+class FrequencyResponse:
+    """``G`` at many frequencies from one factorisation of ``A`` (modal, or complex Schur).
+
+    ``A = V diag(p) V^-1`` when the eigenvectors are well conditioned, so that each frequency costs
+    ``O(n p m)``; otherwise ``A = U T U^H`` and each frequency is a triangular solve. Frequencies
+    ``omega`` are in rad/s (``s = j omega``, or ``z = exp(j omega dt)`` for a discrete system).
+
+    Attributes: ``poles`` (n,) complex, ``dt`` (0 for continuous), ``shape`` ``(p, m)``.
+
+    Example::
+
+        >>> import control, numpy as np
+        >>> fr = FrequencyResponse(control.ss([[-1.0]], [[1.0]], [[2.0]], [[0.0]]))
+        >>> np.abs(fr.response([0.0, 1.0])[:, 0, 0]).round(4).tolist()
+        [2.0, 1.4142]
+    """
+
+    def __init__(self, sys: control.StateSpace) -> None:
+        A, B, C, D, dt = _system_arrays(sys)
+        self._init_arrays(A, B, C, D, dt)
+
+    @classmethod
+    def from_arrays(
+        cls, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float = 0.0
+    ) -> FrequencyResponse:
+        """Build from plain arrays ``A`` (n, n), ``B`` (n, m), ``C`` (p, n), ``D`` (p, m)."""
+        self = cls.__new__(cls)
+        self._init_arrays(
+            np.asarray(A, dtype=float), np.asarray(B, dtype=float),
+            np.asarray(C, dtype=float), np.asarray(D, dtype=float), float(dt),
+        )
+        return self
+
+    def _init_arrays(
+        self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
+    ) -> None:
+        self.A, self.B, self.C, self.D, self.dt = A, B, C, D, dt
+        self.shape = D.shape
+        n = A.shape[0]
+        self.modal = True
+        if n == 0:
+            self.poles = np.zeros(0, dtype=complex)
+            self._ct = np.zeros((D.shape[0], 0), dtype=complex)
+            self._bt = np.zeros((0, D.shape[1]), dtype=complex)
+            self._right = self._left = np.zeros((0, 0), dtype=complex)
+            return
+        poles, V = np.linalg.eig(A)
+        self.poles = poles
+        try:
+            Vinv = np.linalg.inv(V)
+            cond = np.linalg.norm(V, 1) * np.linalg.norm(Vinv, 1)
+        except np.linalg.LinAlgError:
+            cond = np.inf
+        if np.isfinite(cond) and cond <= _MODAL_COND_MAX:
+            self._ct = C @ V
+            self._bt = Vinv @ B
+            self._right, self._left = V, Vinv
+        else:
+            self.modal = False
+            T, U = scipy.linalg.schur(A.astype(complex), output="complex")
+            self.poles = np.diag(T).copy()
+            self._T = T
+            self._ct = C @ U
+            self._bt = U.conj().T @ B
+            self._right, self._left = U, U.conj().T
+
+    # -- frequency points ---------------------------------------------------------------------
+    def points(self, omega: np.ndarray | float) -> np.ndarray:
+        """Complex points ``s = j omega`` (or ``z = exp(j omega dt)``), shape of ``omega``."""
+        w = np.asarray(omega, dtype=float)
+        if self.dt:
+            return np.exp(1j * w * self.dt)
+        return 1j * w
+
+    def _resolvent_columns(self, s: np.ndarray, power: int = 1) -> np.ndarray:
+        """``(sI - Lambda)^-power Bt`` for each point, (K, n, m)."""
+        if self.modal:
+            d = 1.0 / (s[:, None] - self.poles[None, :])
+            if power == 2:
+                d = d * d
+            return d[:, :, None] * self._bt[None, :, :]
+        n = self.poles.size
+        out = np.empty((s.size, n, self.shape[1]), dtype=complex)
+        for k, sk in enumerate(s):
+            M = sk * np.eye(n) - self._T
+            X = scipy.linalg.solve_triangular(M, self._bt, check_finite=False)
+            if power == 2:
+                X = scipy.linalg.solve_triangular(M, X, check_finite=False)
+            out[k] = X
+        return out
+
+    def response_at_points(self, s: np.ndarray) -> np.ndarray:
+        """``G(s)`` at complex points ``s`` (K,) with finite entries, (K, p, m)."""
+        s = np.atleast_1d(np.asarray(s, dtype=complex))
+        if self.poles.size == 0:
+            return np.broadcast_to(self.D.astype(complex), (s.size, *self.shape)).copy()
+        return self._ct @ self._resolvent_columns(s) + self.D
+
+    def response(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
+        """Frequency response at ``omega`` (rad/s), shape (K, p, m) for K frequencies.
+
+        An infinite frequency of a continuous system gives ``D``.
+        """
+        w = np.atleast_1d(np.asarray(omega, dtype=float))
+        out = np.empty((w.size, *self.shape), dtype=complex)
+        fin = np.isfinite(w)
+        out[~fin] = self.D
+        if fin.any():
+            out[fin] = self.response_at_points(self.points(w[fin]))
+        return out
+
+    def response_and_derivative(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``G`` and ``dG/d omega`` at finite frequencies ``omega`` (rad/s), both (K, p, m)."""
+        w = np.atleast_1d(np.asarray(omega, dtype=float))
+        s = self.points(w)
+        if self.poles.size == 0:
+            G = np.broadcast_to(self.D.astype(complex), (w.size, *self.shape)).copy()
+            return G, np.zeros_like(G)
+        if self.modal:
+            d = 1.0 / (s[:, None] - self.poles[None, :])
+            X = d[:, :, None] * self._bt[None, :, :]
+            G = self._ct @ X + self.D
+            dG = -(self._ct @ (d[:, :, None] * X))
+        else:
+            X1 = self._resolvent_columns(s, 1)
+            X2 = self._resolvent_columns(s, 2)
+            G = self._ct @ X1 + self.D
+            dG = -(self._ct @ X2)
+        ds = 1j * s * self.dt if self.dt else 1j
+        return G, dG * (ds[:, None, None] if self.dt else ds)
+
+    def sigma_max(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
+        """Largest singular value of ``G`` at each frequency (rad/s), shape (K,)."""
+        G = self.response(omega)
+        if G.shape[1] == 0 or G.shape[2] == 0:
+            return np.zeros(G.shape[0])
+        if G.shape[1] == 1 or G.shape[2] == 1:
+            return np.sqrt(np.sum(np.abs(G) ** 2, axis=(1, 2)))
+        return np.linalg.svd(G, compute_uv=False)[:, 0]
+
+    def peak_singular_vectors(
+        self, omega: float
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(sigma_max, u, v)`` of ``G`` at ``omega`` (rad/s): ``G v = sigma u``.
+
+        ``u`` has shape (p,), ``v`` shape (m,), both of unit norm.
+        """
+        G = self.response(omega)[0]
+        U, S, Vh = np.linalg.svd(G)
+        return float(S[0]), U[:, 0], Vh[0].conj()
+
+    def resolvent_vectors(
+        self, omega: float, u: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``x = (sI - A)^-1 B v`` and ``y = (sI - A)^-H C^H u`` at finite ``omega``, (n,) each."""
+        s = complex(self.points(omega))
+        if self.modal:
+            d = 1.0 / (s - self.poles)
+            x = self._right @ (d * (self._bt @ v))
+            y = self._left.conj().T @ (np.conj(d) * (self._ct.conj().T @ u))
+            return x, y
+        n = self.poles.size
+        M = s * np.eye(n) - self._T
+        x = self._right @ scipy.linalg.solve_triangular(M, self._bt @ v, check_finite=False)
+        yt = scipy.linalg.solve_triangular(
+            M, self._ct.conj().T @ u, trans="C", check_finite=False
+        )
+        return x, self._left.conj().T @ yt
+
+
+def freqresp(sys: control.StateSpace, omega: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Frequency response ``G(j omega)`` (or ``G(exp(j omega dt))``), shape (K, p, m).
+
+    ``omega`` in rad/s, K values. For repeated use build a :class:`FrequencyResponse` once.
+
+    Example::
+
+        >>> import control
+        >>> freqresp(control.ss([[-2.0]], [[1.0]], [[1.0]], [[0.0]]), [0.0])[0, 0, 0].real
+        0.5
+    """
+    return FrequencyResponse(sys).response(omega)
+
+
+def peak_singular_vectors(
+    sys: control.StateSpace | FrequencyResponse, omega: float
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Top singular value and singular vectors of ``G(j omega)`` (or ``G(exp(j omega dt))``).
+
+    Returns ``(sigma_max, u, v)`` with ``u`` (p,) and ``v`` (m,) unit vectors such that
+    ``G v = sigma_max u``; ``omega`` in rad/s (``math.inf`` gives ``D``). Together with
+    :func:`sigma_max_derivative` this gives the gradient of the H-infinity norm at a simple peak.
+
+    Example::
+
+        >>> import control, numpy as np
+        >>> sigma, u, v = peak_singular_vectors(control.ss([], [], [], np.diag([1.0, 3.0])), 0.0)
+        >>> round(sigma, 6), np.abs(u).round(6).tolist()
+        (3.0, [0.0, 1.0])
+    """
+    fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
+    return fr.peak_singular_vectors(omega)
+
+
+def sigma_max_derivative(u: np.ndarray, v: np.ndarray, dG: np.ndarray) -> np.ndarray:
+    """Derivative of a simple top singular value: ``d sigma_max = Re(u^H dG v)``.
+
+    ``u`` (p,), ``v`` (m,) from :func:`peak_singular_vectors`; ``dG`` (..., p, m) the derivatives
+    of ``G`` at that frequency with respect to any number of parameters. Returns the shape
+    ``dG.shape[:-2]``.
+
+    Example::
+
+        >>> import numpy as np
+        >>> u, v = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+        >>> float(sigma_max_derivative(u, v, np.array([[0.0, 2.0], [5.0, 0.0]])))
+        2.0
+    """
+    return np.real(np.einsum("i,...ij,j->...", np.conj(u), dG, v))
+
+
+def sigma_max_gradient(
+    sys: control.StateSpace | FrequencyResponse, omega: float
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``sigma_max(G(j omega))`` and its partial derivatives with respect to ``A, B, C, D``.
+
+    Returns ``(sigma, dA, dB, dC, dD)`` with the shapes of ``A, B, C, D``: with ``u, v`` the top
+    singular vectors, ``x = (sI - A)^-1 B v`` and ``y = (sI - A)^-H C^H u``,
+    ``dA = Re(conj(y) x^T)``, ``dB = Re(conj(y) v^T)``, ``dC = Re(conj(u) x^T)``,
+    ``dD = Re(conj(u) v^T)``. Valid where the top singular value is simple; ``omega`` in rad/s
+    (``math.inf`` for a continuous system gives zero ``dA, dB, dC``).
+
+    Example::
+
+        >>> import control
+        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], 0)         # 1/(s + 1)
+        >>> sigma, dA, dB, dC, dD = sigma_max_gradient(G, 0.0)
+        >>> round(sigma, 6), round(float(dA[0, 0]), 6)            # d(-1/a)/da = 1/a^2 at a = -1
+        (1.0, 1.0)
+    """
+    fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
+    sigma, u, v = fr.peak_singular_vectors(omega)
+    n = fr.poles.size
+    dD = np.real(np.outer(np.conj(u), v))
+    if not np.isfinite(omega) or n == 0:
+        p, m = fr.shape
+        return sigma, np.zeros((n, n)), np.zeros((n, m)), np.zeros((p, n)), dD
+    x, y = fr.resolvent_vectors(omega, u, v)
+    return (
+        sigma,
+        np.real(np.outer(np.conj(y), x)),
+        np.real(np.outer(np.conj(y), v)),
+        np.real(np.outer(np.conj(u), x)),
+        dD,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# the norm
+
+
+def _unstable(poles: np.ndarray, dt: float, A: np.ndarray) -> int | None:
+    """Index of the least stable pole if the system is not strictly stable, else None."""
+    if poles.size == 0:
+        return None
+    if dt:
+        measure = np.abs(poles) - 1.0
+        margin = 100 * np.finfo(float).eps
+    else:
+        measure = poles.real
+        margin = 100 * np.finfo(float).eps * max(1.0, np.linalg.norm(A, 1))
+    i = int(np.argmax(measure))
+    return i if measure[i] >= -margin else None
+
+
+class _Peak:
+    """Local maximisation of ``sigma_max`` in the internal frequency variable ``w`` (rad/s for
+    continuous systems, rad/sample ``theta`` in [0, pi] for discrete ones), vectorised over
+    candidates."""
+
+    def __init__(self, fr: FrequencyResponse) -> None:
+        self.fr = fr
+        self.dt = fr.dt
+        self.wmax = math.pi if fr.dt else math.inf
+        self.evaluations = 0
+
+    def values_and_slopes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``sigma_max`` and ``d sigma_max / d w`` at internal frequencies ``w`` (K,)."""
+        omega = w / self.dt if self.dt else w
+        G, dG = self.fr.response_and_derivative(omega)
+        if self.dt:
+            dG = dG / self.dt
+        self.evaluations += w.size
+        U, S, Vh = np.linalg.svd(G)
+        u = U[:, :, 0]
+        v = np.conj(Vh[:, 0, :])
+        slope = np.real(np.einsum("ki,kij,kj->k", np.conj(u), dG, v))
+        return S[:, 0], slope
+
+    def values(self, w: np.ndarray) -> np.ndarray:
+        omega = w / self.dt if self.dt else w
+        self.evaluations += w.size
+        return self.fr.sigma_max(omega)
+
+    def refine(self, w: np.ndarray, width: np.ndarray, iters: int = 40) -> tuple[np.ndarray,
+                                                                              np.ndarray]:
+        """Safeguarded Newton on the slope from starting points ``w`` with length scales ``width``
+        (the expected half-width of each peak). Returns the local maxima ``(w, sigma)``."""
+        w = np.clip(np.asarray(w, dtype=float), 0.0, self.wmax)
+        f, g = self.values_and_slopes(w)
+        width = np.maximum(np.asarray(width, dtype=float), 1e-12 * np.maximum(w, 1.0))
+        curv = -f / width**2
+        step_max = 4.0 * width
+        active = np.ones(w.size, dtype=bool)
+        for _ in range(iters):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            step = -g[idx] / curv[idx]
+            step = np.clip(step, -step_max[idx], step_max[idx])
+            wn = np.clip(w[idx] + step, 0.0, self.wmax)
+            step = wn - w[idx]
+            moved = step != 0.0
+            done = ~moved
+            fn, gn = self.values_and_slopes(wn[moved]) if moved.any() else (
+                np.zeros(0), np.zeros(0))
+            sub = idx[moved]
+            better = fn >= f[sub]
+            acc = sub[better]
+            sec = (gn[better] - g[acc]) / step[moved][better]
+            curv[acc] = np.where(sec < 0.0, sec, curv[acc] * 2.0)
+            tiny = np.abs(step[moved][better]) <= 1e-7 * np.sqrt(f[acc] / -curv[acc])
+            w[acc], f[acc], g[acc] = wn[moved][better], fn[better], gn[better]
+            rej = sub[~better]
+            curv[rej] *= 4.0
+            step_max[rej] = np.abs(step[moved][~better]) / 2.0
+            tiny_rej = step_max[rej] <= 1e-9 * np.sqrt(f[rej] / -curv[rej])
+            active[idx[done]] = False
+            active[acc[tiny]] = False
+            active[rej[tiny_rej]] = False
+        return w, f
+
+
+def _bilinear(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous realisation of ``G((1 + s) / (1 - s))`` (same H-infinity norm)."""
+    n = A.shape[0]
+    lu = scipy.linalg.lu_factor(A + np.eye(n), check_finite=False)
+    X = scipy.linalg.lu_solve(lu, np.hstack((A - np.eye(n), B)), check_finite=False)
+    Ac = X[:, :n]
+    Bc = math.sqrt(2.0) * X[:, n:]
+    CinvT = scipy.linalg.lu_solve(lu, C.T, trans=1, check_finite=False)
+    Cc = math.sqrt(2.0) * CinvT.T
+    Dc = D - C @ X[:, n:]
+    return Ac, Bc, Cc, Dc
+
+
+def hinfnorm(
+    sys: control.StateSpace,
+    tol: float = 1e-8,
+    omega0: float | Sequence[float] | np.ndarray | None = None,
+) -> tuple[float, float]:
+    """H-infinity norm ``gamma = sup_w sigma_max(G(j w))`` and a peak frequency (rad/s).
+
+    ``sys`` is a continuous or discrete ``control.StateSpace``; ``tol`` the relative accuracy of
+    ``gamma`` (the returned value is attained at ``omega_peak`` and no frequency exceeds
+    ``gamma (1 + tol)``); ``omega0`` a previous peak frequency in rad/s, or an array of candidates,
+    used as warm start. Returns ``(gamma, omega_peak)`` as floats: ``omega_peak`` in rad/s (a
+    discrete system with period ``dt`` is evaluated at ``exp(j omega dt)``, ``0 <= omega <= pi /
+    dt``), ``math.inf`` when the supremum is reached at infinite frequency. An internally unstable
+    system (a pole with ``Re p >= 0``, or ``|z| >= 1``, up to rounding) gives ``(math.inf, w)``
+    with ``w`` the frequency of that pole.
+
+    Accuracy and method: see the module docstring (Bruinsma & Steinbuch 1990).
+
+    Example::
+
+        >>> import control
+        >>> hinfnorm(control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]]))
+        (1.0, 0.0)
+    """
+    if not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
+        raise ValueError(f"tol must be a relative tolerance in (0, 1), got {tol!r}")
+    A, B, C, D, dt = _system_arrays(sys)
+    fr = FrequencyResponse.from_arrays(A, B, C, D, dt)
+    return _hinfnorm(fr, tol, omega0)
+
+
+def _hinfnorm(
+    fr: FrequencyResponse, tol: float, omega0: float | Sequence[float] | np.ndarray | None
+) -> tuple[float, float]:
+    A, B, C, D, dt = fr.A, fr.B, fr.C, fr.D, fr.dt
+    poles = fr.poles
+    bad = _unstable(poles, dt, A)
+    if bad is not None:
+        p = poles[bad]
+        w = abs(math.atan2(p.imag, p.real)) / dt if dt else abs(p.imag)
+        return math.inf, float(w)
+    p, m = D.shape
+    d_norm = float(np.linalg.norm(D, 2)) if D.size else 0.0
+    if poles.size == 0 or not B.any() or not C.any() or p == 0 or m == 0:
+        return d_norm, 0.0
+
+    peak = _Peak(fr)
+    # --- candidates: poles, zero, Nyquist / infinity, warm start
+    if dt:
+        wp = np.abs(np.angle(poles))
+        width = np.maximum(-np.log(np.abs(poles)), 1e-12)
+        edges = np.array([0.0, math.pi])
+    else:
+        wp = np.abs(poles.imag)
+        width = np.maximum(np.abs(poles.real), 1e-12 * np.abs(poles))
+        edges = np.array([0.0])
+    cand_w = [wp, edges]
+    cand_h = [width, np.full(edges.size, np.min(np.abs(poles)) if not dt else 0.1)]
+    if omega0 is not None:
+        w0 = np.atleast_1d(np.asarray(omega0, dtype=float))
+        w0 = w0[np.isfinite(w0)]
+        w0 = np.abs(w0) * dt if dt else np.abs(w0)
+        if dt:
+            w0 = np.clip(w0, 0.0, math.pi)
+        cand_w.append(w0)
+        cand_h.append(np.full(w0.size, np.median(width)))
+    cw = np.concatenate(cand_w)
+    ch = np.concatenate(cand_h)
+    cw, first = np.unique(cw, return_index=True)
+    ch = ch[first]
+    cf = peak.values(cw)
+    best_w, best_f = _refine_best(peak, cw, ch, cf)
+    if not dt and d_norm > best_f:
+        best_w, best_f = math.inf, d_norm
+
+    # --- certification: Hamiltonian level test, Bruinsma-Steinbuch iteration if it fails
+    if dt:
+        Ah, Bh, Ch, Dh = _bilinear(A, B, C, D)
+    else:
+        Ah, Bh, Ch, Dh = A, B, C, D
+    Ah, Bh, Ch = balance(Ah, Bh, Ch)
+    for _ in range(100):
+        level = max(best_f * (1.0 + tol), d_norm * (1.0 + tol), np.finfo(float).tiny)
+        nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level)
+        if nu.size == 0:
+            break
+        w_cross = 2.0 * np.arctan(nu) if dt else nu
+        pts = np.unique(np.concatenate((w_cross, [0.0], [math.pi] if dt else [])))
+        mids = 0.5 * (pts[1:] + pts[:-1])
+        half = 0.5 * (pts[1:] - pts[:-1])
+        if not dt:
+            mids = np.append(mids, pts[-1] * 2.0 + 1.0)
+            half = np.append(half, pts[-1] + 1.0)
+        fm = peak.values(mids)
+        if fm.max() <= level:
+            break
+        w_new, f_new = _refine_best(peak, mids, half, fm)
+        if f_new <= best_f:
+            break
+        best_w, best_f = w_new, f_new
+    omega = best_w / dt if (dt and math.isfinite(best_w)) else best_w
+    return float(best_f), float(omega)
+
+
+def _refine_best(
+    peak: _Peak, w: np.ndarray, width: np.ndarray, f: np.ndarray, keep: float = 0.9,
+    max_refine: int = 16,
+) -> tuple[float, float]:
+    """Refine the candidates within ``keep`` of the best value; return the best local maximum."""
+    order = np.argsort(f)[::-1]
+    sel = order[: max_refine]
+    sel = sel[f[sel] >= keep * f[order[0]]]
+    wr, fr_ = peak.refine(w[sel], width[sel])
+    i = int(np.argmax(fr_))
+    if fr_[i] >= f[order[0]]:
+        return float(wr[i]), float(fr_[i])
+    return float(w[order[0]]), float(f[order[0]])

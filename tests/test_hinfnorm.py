@@ -1,0 +1,281 @@
+"""H-infinity norm (labrig.synthesis.hinfnorm) against SLICOT AB13DD (control.linfnorm), numpy's
+SVD and finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from labrig.synthesis.hinfnorm import (
+    FrequencyResponse,
+    freqresp,
+    hinfnorm,
+    peak_singular_vectors,
+    sigma_max_derivative,
+    sigma_max_gradient,
+)
+
+
+def modal_system(
+    n_states: int, n_in: int, n_out: int, rng: np.random.Generator,
+    zeta: tuple[float, float] = (0.001, 0.02), w_range: tuple[float, float] = (50.0, 5000.0),
+    with_d: bool = False,
+) -> control.StateSpace:
+    """A lightly damped structure in real modal form: blocks [[0, 1], [-w^2, -2 z w]], piezo-like
+    inputs on the modal velocities and strain-like outputs (peaks of comparable heights)."""
+    k = n_states // 2
+    wn = np.sort(rng.uniform(*w_range, k))
+    z = rng.uniform(*zeta, k)
+    A = np.zeros((2 * k, 2 * k))
+    for i in range(k):
+        A[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = [[0.0, 1.0], [-wn[i] ** 2, -2 * z[i] * wn[i]]]
+    B = np.zeros((2 * k, n_in))
+    B[1::2] = rng.standard_normal((k, n_in))
+    C = np.zeros((n_out, 2 * k))
+    C[:, 0::2] = rng.standard_normal((n_out, k)) * wn[None, :] ** 2 / wn.mean()
+    D = 0.1 * rng.standard_normal((n_out, n_in)) if with_d else np.zeros((n_out, n_in))
+    return control.ss(A, B, C, D)
+
+
+def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bool,
+                  with_d: bool) -> control.StateSpace:
+    sys = control.rss(n, p, m, strictly_proper=not with_d)
+    if discrete:
+        sys = control.c2d(sys, float(rng.uniform(0.01, 0.5)))
+    return sys
+
+
+def rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(b), 1e-300)
+
+
+# ----------------------------------------------------------------------------------------------
+# accuracy against AB13DD
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+@pytest.mark.parametrize("with_d", [False, True])
+def test_random_systems_match_ab13dd(discrete: bool, with_d: bool) -> None:
+    rng = np.random.default_rng(11 + 2 * discrete + with_d)
+    np.random.seed(7 + 2 * discrete + with_d)  # control.rss draws from the global generator
+    for _ in range(40):
+        n, p, m = (int(x) for x in rng.integers(1, [15, 5, 5]))
+        sys = random_stable(rng, n, p, m, discrete, with_d)
+        ref, _ = control.linfnorm(sys, 1e-11)
+        gamma, omega = hinfnorm(sys)
+        assert rel(gamma, ref) <= 1e-6, (n, p, m)
+        # the returned value is attained at the returned frequency
+        assert rel(float(FrequencyResponse(sys).sigma_max(omega)[0]), gamma) <= 1e-12
+
+
+@pytest.mark.parametrize("n_states,n_io", [(40, 3), (120, 10), (200, 25)])
+def test_lightly_damped_modal_systems_match_ab13dd(n_states: int, n_io: int) -> None:
+    rng = np.random.default_rng(n_states)
+    sys = modal_system(n_states, n_io, n_io, rng, with_d=n_states == 120)
+    ref, wref = control.linfnorm(sys, 1e-11)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-6
+    assert rel(omega, wref) <= 1e-4
+
+
+@pytest.mark.slow
+def test_modal_system_400_states_matches_ab13dd() -> None:
+    rng = np.random.default_rng(400)
+    sys = modal_system(400, 25, 25, rng, zeta=(0.001, 0.02))
+    ref, _ = control.linfnorm(sys, 1e-11)
+    gamma, _ = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-6
+
+
+def test_discrete_modal_system_matches_ab13dd() -> None:
+    rng = np.random.default_rng(5)
+    sys = control.c2d(modal_system(60, 4, 4, rng, w_range=(50.0, 3000.0)), 1e-3)
+    ref, wref = control.linfnorm(sys, 1e-11)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-6
+    assert rel(omega, wref) <= 1e-4
+    assert 0.0 <= omega <= math.pi / 1e-3
+
+
+# ----------------------------------------------------------------------------------------------
+# properties and special cases
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    scale=st.floats(1e-3, 1e3) | st.floats(-1e3, -1e-3),
+    discrete=st.booleans(),
+)
+def test_norm_is_absolutely_homogeneous(seed: int, scale: float, discrete: bool) -> None:
+    rng = np.random.default_rng(seed)
+    np.random.seed(seed % 2**32)
+    sys = random_stable(rng, int(rng.integers(1, 10)), 2, 3, discrete, bool(rng.integers(2)))
+    gamma, _ = hinfnorm(sys)
+    gamma_scaled, _ = hinfnorm(scale * sys)
+    assert rel(gamma_scaled, abs(scale) * gamma) <= 1e-7
+
+
+def test_unstable_system_is_infinite() -> None:
+    sys = control.ss([[0.0, 1.0], [-4.0, 0.1]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]])
+    gamma, omega = hinfnorm(sys)
+    assert gamma == math.inf
+    assert omega == pytest.approx(math.sqrt(4.0 - 0.0025), rel=1e-9)
+    integrator = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])
+    assert hinfnorm(integrator)[0] == math.inf
+    assert hinfnorm(control.ss([[1.01]], [[1.0]], [[1.0]], [[0.0]], 0.1))[0] == math.inf
+
+
+def test_static_gain_and_zero_input_or_output() -> None:
+    D = np.array([[1.0, 2.0], [0.0, -1.0]])
+    assert hinfnorm(control.ss([], [], [], D))[0] == pytest.approx(np.linalg.norm(D, 2))
+    A = np.diag([-1.0, -2.0])
+    assert hinfnorm(control.ss(A, np.zeros((2, 1)), [[1.0, 1.0]], [[0.5]]))[0] == 0.5
+    assert hinfnorm(control.ss(A, [[1.0], [1.0]], np.zeros((1, 2)), [[0.0]]))[0] == 0.0
+
+
+def test_peak_at_zero_and_at_infinity() -> None:
+    # 1/(s + 1) peaks at w = 0; (s + 0.1)/(s + 1) = 1 - 0.9/(s + 1) increases to 1 at infinity
+    gamma, omega = hinfnorm(control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]]))
+    assert (gamma, omega) == (pytest.approx(1.0, rel=1e-12), 0.0)
+    gamma, omega = hinfnorm(control.ss([[-1.0]], [[1.0]], [[-0.9]], [[1.0]]))
+    assert gamma == pytest.approx(1.0, rel=1e-12)
+    assert omega == math.inf
+
+
+def test_nearly_unstable_pole() -> None:
+    zeta = 1e-7
+    sys = control.ss(control.tf([1.0], [1.0, 2 * zeta, 1.0]))
+    gamma, omega = hinfnorm(sys)
+    exact = 1.0 / (2 * zeta * math.sqrt(1 - zeta**2))
+    assert rel(gamma, exact) <= 1e-6
+    assert omega == pytest.approx(math.sqrt(1 - 2 * zeta**2), rel=1e-9)
+
+
+def test_warm_start_gives_the_same_answer() -> None:
+    rng = np.random.default_rng(3)
+    sys = modal_system(80, 4, 4, rng)
+    gamma, omega = hinfnorm(sys)
+    for w0 in (omega, omega * 1.001, [10.0, omega, 2000.0], 1234.5):
+        g2, w2 = hinfnorm(sys, omega0=w0)
+        assert rel(g2, gamma) <= 1e-8
+        assert rel(w2, omega) <= 1e-5
+
+
+def test_highest_peak_not_at_the_least_damped_mode() -> None:
+    # mode 1: 0.1 % damping, small residue (peak 5); mode 2: 2 % damping, large residue (peak 50)
+    w1, w2, z1, z2 = 10.0, 300.0, 0.001, 0.02
+    A = np.zeros((4, 4))
+    A[0:2, 0:2] = [[0.0, 1.0], [-(w1**2), -2 * z1 * w1]]
+    A[2:4, 2:4] = [[0.0, 1.0], [-(w2**2), -2 * z2 * w2]]
+    B = np.array([[0.0], [1.0], [0.0], [1.0]])
+    C = np.array([[5.0 * 2 * z1 * w1**2, 0.0, 50.0 * 2 * z2 * w2**2, 0.0]])
+    sys = control.ss(A, B, C, [[0.0]])
+    ref, wref = control.linfnorm(sys, 1e-12)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-8
+    assert omega == pytest.approx(wref, rel=1e-4)
+    assert abs(omega - w2) < abs(omega - w1)
+    # a warm start at the wrong (least damped) mode must not fool the certification
+    assert rel(hinfnorm(sys, omega0=w1)[0], ref) <= 1e-8
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(TypeError, match="sys"):
+        hinfnorm(np.eye(2))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="tol"):
+        hinfnorm(control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]]), tol=0.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# frequency response, singular vectors and gradients
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.05])
+def test_frequency_response_and_peak_vectors_against_numpy(dt: float) -> None:
+    rng = np.random.default_rng(8)
+    np.random.seed(8)
+    sys = control.rss(7, 3, 2)
+    if dt:
+        sys = control.c2d(sys, dt)
+    omega = np.array([0.0, 0.3, 2.0, 17.0])
+    G = freqresp(sys, omega)
+    for k, w in enumerate(omega):
+        s = 1j * w if not dt else np.exp(1j * w * dt)
+        direct = sys.C @ np.linalg.solve(s * np.eye(7) - sys.A, sys.B) + sys.D
+        np.testing.assert_allclose(G[k], direct, rtol=1e-10, atol=1e-12)
+        sigma, u, v = peak_singular_vectors(sys, float(w))
+        assert sigma == pytest.approx(np.linalg.svd(direct, compute_uv=False)[0], rel=1e-12)
+        np.testing.assert_allclose(direct @ v, sigma * u, rtol=1e-10, atol=1e-12)
+        assert np.vdot(u, direct @ v).real == pytest.approx(sigma, rel=1e-12)
+    assert rng is not None
+
+
+def test_schur_fallback_for_defective_a() -> None:
+    # a Jordan block: the eigenvectors are (numerically) dependent, the Schur route is used
+    A = np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
+    sys = control.ss(A, [[0.0], [0.0], [1.0]], [[1.0, 0.0, 0.0]], [[0.0]])
+    fr = FrequencyResponse(sys)
+    assert not fr.modal
+    w = np.array([0.0, 0.5, 3.0])
+    np.testing.assert_allclose(fr.response(w)[:, 0, 0], 1.0 / (1j * w + 1.0) ** 3, rtol=1e-12)
+    G, dG = fr.response_and_derivative(w)
+    np.testing.assert_allclose(dG[:, 0, 0], -3j / (1j * w + 1.0) ** 4, rtol=1e-12)
+    assert hinfnorm(sys)[0] == pytest.approx(1.0, rel=1e-10)
+
+
+def test_frequency_derivative_against_finite_differences() -> None:
+    np.random.seed(21)
+    for dt in (0.0, 0.1):
+        sys = control.rss(6, 2, 3)
+        if dt:
+            sys = control.c2d(sys, dt)
+        fr = FrequencyResponse(sys)
+        w, h = np.array([0.7, 3.1]), 1e-6
+        _, dG = fr.response_and_derivative(w)
+        fd = (fr.response(w + h) - fr.response(w - h)) / (2 * h)
+        np.testing.assert_allclose(dG, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_sigma_max_derivative_against_finite_differences() -> None:
+    # G(t) = G0 + t G1 at a fixed frequency: d sigma / dt = Re(u^H G1 v) where sigma is simple
+    rng = np.random.default_rng(4)
+    G0 = rng.standard_normal((3, 4)) + 1j * rng.standard_normal((3, 4))
+    G1 = rng.standard_normal((2, 3, 4)) + 1j * rng.standard_normal((2, 3, 4))
+    U, S, Vh = np.linalg.svd(G0)
+    d = sigma_max_derivative(U[:, 0], Vh[0].conj(), G1)
+    h = 1e-7
+    for i in range(2):
+        fd = (np.linalg.svd(G0 + h * G1[i], compute_uv=False)[0]
+              - np.linalg.svd(G0 - h * G1[i], compute_uv=False)[0]) / (2 * h)
+        assert d[i] == pytest.approx(fd, rel=1e-6)
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.1])
+def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
+    # a parameterised system: the gradient of gamma(t) at its (simple) peak is Re(u^H dG v),
+    # assembled from sigma_max_gradient's partials dA..dD
+    rng = np.random.default_rng(17)
+    np.random.seed(17)
+    base = control.rss(6, 2, 2)
+    if dt:
+        base = control.c2d(base, dt)
+    A0, B0, C0, D0 = (np.asarray(M) for M in (base.A, base.B, base.C, base.D))
+    dA, dB, dC, dD = (0.05 * rng.standard_normal(M.shape) for M in (A0, B0, C0, D0))
+
+    def system(t: float) -> control.StateSpace:
+        return control.ss(A0 + t * dA, B0 + t * dB, C0 + t * dC, D0 + t * dD, dt)
+
+    gamma, omega = hinfnorm(system(0.0), tol=1e-12)
+    sigma, gA, gB, gC, gD = sigma_max_gradient(system(0.0), omega)
+    assert sigma == pytest.approx(gamma, rel=1e-12)
+    predicted = sum(float(np.sum(g * d)) for g, d in zip((gA, gB, gC, gD), (dA, dB, dC, dD),
+                                                         strict=True))
+    h = 1e-6
+    fd = (hinfnorm(system(h), tol=1e-13)[0] - hinfnorm(system(-h), tol=1e-13)[0]) / (2 * h)
+    assert predicted == pytest.approx(fd, rel=1e-4, abs=1e-8)
