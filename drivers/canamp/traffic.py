@@ -107,20 +107,28 @@ class FrameRecorder:
         self._bus = can.Bus(interface=interface, channel=channel, **bus_options)
         self._records: list[tuple[can.Message, Frame | None]] = []
         self._lock = threading.Lock()
+        self._drained = threading.Condition(self._lock)
+        self._idle_polls = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="canamp-recorder", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            msg = self._bus.recv(timeout=0.01)
-            if msg is not None:
-                with self._lock:
+            msg = self._bus.recv(timeout=0.002)
+            with self._lock:
+                if msg is None:
+                    self._idle_polls += 1
+                    self._drained.notify_all()
+                else:
                     self._records.append((msg, decode_any(msg)))
 
-    def mark(self) -> int:
-        """The number of frames recorded so far (to slice what follows an action)."""
-        with self._lock:
+    def mark(self, timeout_s: float = 1.0) -> int:
+        """The number of frames recorded so far, once every frame already on the bus when this
+        is called has been recorded (to slice what follows an action)."""
+        with self._drained:
+            start = self._idle_polls
+            self._drained.wait_for(lambda: self._idle_polls > start + 1, timeout_s)
             return len(self._records)
 
     def messages(self, since: int = 0) -> list[can.Message]:
