@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -187,6 +188,7 @@ class RerunSink:
         self.web_port = int(web_port)
         self.viewer_url: str | None = None
         self.viewer_pid: int | None = None
+        self._viewer_process: subprocess.Popen | None = None
         self._viewer_command = list(viewer_command) if viewer_command else [
             sys.executable, "-m", "rerun_cli"]
         self._streams: dict[str, _LiveStream] = {}
@@ -238,6 +240,7 @@ class RerunSink:
             self.viewer_url = None
             return None
         self.viewer_pid = process.pid
+        self._viewer_process = process
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline:
             if all(_port_open(p) for p in ready_ports):
@@ -246,7 +249,9 @@ class RerunSink:
                 break
             time.sleep(0.05)
         if process.poll() is None:
-            process.terminate()
+            os.killpg(process.pid, signal.SIGTERM)
+        process.wait(timeout=10.0)
+        self._viewer_process = None
         warnings.warn(
             f"the Rerun viewer ({' '.join(self._viewer_command)}) did not come up on 127.0.0.1:"
             f"{self.grpc_port} (exit code {process.poll()}); the run is saved to "
@@ -351,6 +356,20 @@ class RerunSink:
             warnings.warn(f"the Rerun viewer did not take every message ({exc}); the recording "
                           f"is complete in {self.rrd_path}", RuntimeWarning, stacklevel=2)
         self.recording.disconnect()
+
+    def stop_viewer(self) -> None:
+        """Stop the viewer or server this sink started (it outlives the run otherwise, so the
+        dashboard stays open); one that was already running is left alone."""
+        if self.viewer_pid is None:
+            return
+        try:
+            os.killpg(self.viewer_pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        if self._viewer_process is not None:
+            self._viewer_process.wait(timeout=10.0)
+            self._viewer_process = None
+        self.viewer_pid = None
 
     def __enter__(self) -> RerunSink:
         return self

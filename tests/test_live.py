@@ -4,8 +4,10 @@ server and web viewer bound to 127.0.0.1."""
 
 from __future__ import annotations
 
+import os
 import socket
 import sys
+import time
 import urllib.request
 from collections import defaultdict
 from pathlib import Path
@@ -167,9 +169,6 @@ def _listening_addresses(port: int) -> set[str]:
 @pytest.mark.skipif(not sys.platform.startswith("linux"),
                     reason="reads listening sockets from /proc/net/tcp, which only Linux has")
 def test_serve_mode_runs_server_and_web_viewer_on_localhost_only(tmp_path: Path) -> None:
-    import os
-    import signal as sig
-
     grpc_port, web_port = _free_port(), _free_port()
     sink = RerunSink(tmp_path / "run.rrd", "serve", grpc_port=grpc_port, web_port=web_port)
     try:
@@ -185,8 +184,12 @@ def test_serve_mode_runs_server_and_web_viewer_on_localhost_only(tmp_path: Path)
         _, v = scalars(read_rrd(tmp_path / "run.rrd")["/rig/sensor"])
         np.testing.assert_array_equal(v, np.arange(500.0))
     finally:
-        if sink.viewer_pid is not None:
-            os.kill(sink.viewer_pid, sig.SIGTERM)
+        pid = sink.viewer_pid
+        sink.stop_viewer()
+    with pytest.raises(ProcessLookupError):
+        for _ in range(100):
+            os.killpg(pid, 0)
+            time.sleep(0.05)
 
 
 def test_spawn_without_a_viewer_warns_and_still_saves(tmp_path: Path) -> None:
