@@ -16,8 +16,6 @@ from drivers.canamp import CanAmplifier, SimAmplifierNode
 from drivers.canamp.protocol import ALL_CHANNELS, AckResult, Command, Protocol
 from drivers.canamp.traffic import FrameRecorder
 
-power = pytest.importorskip("drivers.sim.power", reason="the simulated power stage of drivers.sim")
-
 CMD, ACK = 0x101, 0x181
 EXCHANGE = ("AmpCommand", "AmpAck")
 
@@ -75,6 +73,13 @@ class Rig:
 
 
 @pytest.fixture
+def stage():
+    """The physical power stage of the simulated rig, driven by the node."""
+    power = pytest.importorskip("drivers.sim.power", reason="needs drivers.sim's power stage")
+    return power.PowerStage(["ao0", "ao1"])
+
+
+@pytest.fixture
 def make_rig():
     rigs = []
 
@@ -122,8 +127,7 @@ def test_over_temperature_on_the_node_ends_the_run(make_rig):
     assert rig.events[0].channel == "act1"
 
 
-def test_an_output_trip_of_the_sim_power_stage_is_reported_over_can(make_rig):
-    stage = power.PowerStage(["ao0", "ao1"])
+def test_an_output_trip_of_the_sim_power_stage_is_reported_over_can(make_rig, stage):
     rig = make_rig(stage=stage)
     assert stage.gain_v_per_v.tolist() == [20.0, 20.0]
     assert stage.limits_v.tolist() == [[-50.0, 150.0], [-50.0, 150.0]]
@@ -190,8 +194,7 @@ def test_acks_that_never_come_fail_loudly_and_leave_the_node_disabled(make_rig):
     assert all(f & Fault.COMMAND_FAILED for f in rig.amp.status().faults)
 
 
-def test_bus_off_ends_the_run_and_the_node_watchdog_disables_the_outputs(make_rig):
-    stage = power.PowerStage(["ao0", "ao1"])
+def test_bus_off_ends_the_run_and_the_node_watchdog_disables_the_outputs(make_rig, stage):
     rig = make_rig(stage=stage)
     rig.amp.enable()
     assert stage.enabled.all()

@@ -198,6 +198,7 @@ class CanAmplifier(Amplifier):
         self._faults_armed = False
         self._host_lost_seen = np.ones(n, dtype=bool)
         self._traffic: TrafficLog | None = None
+        self.last_traffic_log: TrafficLog | None = None
         self._send_errors = 0
         self.counters = {"frames_tx": 0, "frames_rx": 0, "bus_errors": 0, "retries": 0,
                          "other_frames": 0}
@@ -455,6 +456,7 @@ class CanAmplifier(Amplifier):
         log = TrafficLog.next_to(next_to, fmt)
         with self._lock:
             previous, self._traffic = self._traffic, log
+            self.last_traffic_log = log
         if previous is not None:
             previous.stop()
         return log.path
