@@ -10,6 +10,8 @@ generated (output ``k`` wired to input ``k``), one sample clock later.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -17,7 +19,7 @@ from unittest.mock import Mock, call, create_autospec, patch
 
 import numpy as np
 from nidaqmx._base_interpreter import BaseInterpreter
-from nidaqmx.errors import DaqReadError, DaqWriteError
+from nidaqmx.errors import DaqError, DaqReadError, DaqWriteError
 
 # DAQmx attribute identifiers nidaqmx queries (NIDAQmx.h).
 SYS_DEV_NAMES = 0x193B
@@ -70,11 +72,20 @@ class FakeDevice:
 _SHARED: list[Mock] = []
 
 
+class InterpreterWithWait(BaseInterpreter):
+    """nidaqmx 1.7's interpreter interface plus the one DAQmx function it does not wrap and
+    drivers.nidaq.lateness calls: ``DAQmxWaitForNextSampleClock(task, timeout, *isLate)``."""
+
+    def wait_for_next_sample_clock(self, task, timeout):
+        """Returns ``isLate``; raises ``DaqError`` as ``check_for_error`` would."""
+        raise NotImplementedError
+
+
 def _autospec() -> Mock:
-    """``create_autospec(BaseInterpreter)``, built once per process (it has ~400 methods) and
-    reset to a blank state for every use."""
+    """``create_autospec`` of :class:`InterpreterWithWait`, built once per process (it has ~400
+    methods) and reset to a blank state for every use."""
     if not _SHARED:
-        _SHARED.append(create_autospec(BaseInterpreter, instance=True))
+        _SHARED.append(create_autospec(InterpreterWithWait, instance=True))
     mock = _SHARED[0]
     mock.reset_mock(return_value=True, side_effect=True)
     return mock
@@ -88,7 +99,8 @@ class Driver:
     reads what output ``k`` generated one sample clock earlier (0 V before anything). The
     watchdog expires like the device's when it is not reset within its timeout (wall clock);
     expiry drives the outputs to 0 V. ``late_reads``/``late_writes`` hold DAQmx error codes that
-    the next single-sample reads/writes report (as DAQmx reports a missed clock tick).
+    the next single-sample reads/writes report (as DAQmx reports a missed clock tick);
+    ``late_waits`` the next Wait For Next Sample Clock answers (``isLate``, or an error code).
     """
 
     def __init__(self, device: FakeDevice | None = None, loopback: bool = False) -> None:
@@ -98,6 +110,7 @@ class Driver:
         self.writes: list[tuple[str, np.ndarray]] = []
         self.late_reads: deque[int] = deque()
         self.late_writes: deque[int] = deque()
+        self.late_waits: deque[bool | int] = deque()
         self.fail_on: dict[str, Exception] = {}
         self.expired = False
         self._handles = 0
@@ -128,11 +141,21 @@ class Driver:
         i.stop_task.side_effect = self._stop
         i.read_analog_f64.side_effect = self._read
         i.write_analog_f64.side_effect = self._write
+        i.wait_for_next_sample_clock.side_effect = self._wait
 
+    @contextlib.contextmanager
     def installed(self):
-        """A context manager routing every nidaqmx object created inside it to the autospec."""
-        return patch("nidaqmx.utils._select_interpreter", autospec=True,
-                     return_value=self.interpreter)
+        """A context manager routing every nidaqmx object created inside it to the autospec.
+
+        On the way out, objects left for the garbage collector are collected, so their
+        finalizers (which zero the outputs) talk to this autospec and not the next test's.
+        """
+        with patch("nidaqmx.utils._select_interpreter", autospec=True,
+                   return_value=self.interpreter):
+            try:
+                yield self
+            finally:
+                gc.collect()
 
     @property
     def calls(self) -> list:
@@ -231,6 +254,14 @@ class Driver:
         assert attr == WATCHDOG_HAS_EXPIRED
         self._check_watchdog()
         return self.expired
+
+    def _wait(self, task, timeout) -> bool:
+        if not self.late_waits:
+            return False
+        late = self.late_waits.popleft()
+        if late is True or late is False:
+            return late
+        raise DaqError("missed sample clock", late)
 
     # -- data -----------------------------------------------------------------------------------
 

@@ -423,13 +423,14 @@ def test_single_point_mode_calls_and_watchdog_feeding(driver, clock):
     one_read = call.read_analog_f64("task-1", 1, 10.0, GROUP_BY_CHANNEL, ARRAY)
     one_write = call.write_analog_f64("task-2", 1, False, 10.0, GROUP_BY_CHANNEL, ARRAY)
     feed = call.control_watchdog_task("watchdog", 0)
+    tick = call.wait_for_next_sample_clock("task-1", 10.0)
     assert driver.calls == sequence(
         [one_write,  # 0 V as the outputs' first sample
          call.start_task("watchdog"), call.start_task("task-2"), call.start_task("task-1")],
-        [one_read, one_write],              # t = 0
-        [one_read, one_write],              # t = 3 ms
-        [one_read, feed, one_write],        # t = 6 ms: fed
-        [one_read, one_write],              # t = 9 ms
+        [tick, one_read, one_write],              # t = 0
+        [tick, one_read, one_write],              # t = 3 ms
+        [tick, one_read, feed, one_write],        # t = 6 ms: fed
+        [tick, one_read, one_write],              # t = 9 ms
         shutdown("task-1", "task-2", "task-3"),
     )
     written = [w for h, w in driver.writes if h == "task-2"]
@@ -455,6 +456,61 @@ def test_single_point_late_reads_and_writes_are_counted_and_the_loop_goes_on(dri
     daq.start()
     assert daq.late_samples == 0  # counted since start
     daq.close()
+
+
+def test_single_point_ticks_missed_before_the_wait_are_counted(driver, clock):
+    daq = opened(driver, clock)
+    ai, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0), BEAM_IN, BEAM_OUT)
+    daq.start()
+    # isLate, then DAQmx's missed-clock errors (reported as errors unless converted to warnings).
+    driver.late_waits.extend([True, False, -209802, -209803])
+    for _ in range(4):
+        ai.read_sample()
+    assert daq.late_samples == 3
+    driver.late_waits.append(-200088)  # any other error is no lateness: the run stops
+    driver.reset_calls()
+    with pytest.raises(DriverError, match="waiting for the next sample clock failed"):
+        ai.read_sample()
+    assert driver.calls == sequence(
+        [call.wait_for_next_sample_clock("task-1", 10.0),
+         call.get_watchdog_attribute_bool("watchdog", "", WATCHDOG_HAS_EXPIRED)],
+        shutdown("task-1", "task-2", "task-3"),
+    )
+    daq.close()
+
+
+def test_single_point_outputs_alone_wait_on_their_own_clock(driver, clock):
+    daq = opened(driver, clock, watchdog=False)
+    _, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 500.0), {}, BEAM_OUT)
+    assert call.cfg_samp_clk_timing("task-1", 500.0, "", RISING,
+                                    AcquisitionType.HW_TIMED_SINGLE_POINT.value, 1) in driver.calls
+    daq.start()
+    driver.reset_calls()
+    ao.write(np.array([[0.1, 0.2], [0.3, 0.4]]))
+    tick = call.wait_for_next_sample_clock("task-1", 10.0)
+    write = call.write_analog_f64("task-1", 1, False, 10.0, GROUP_BY_CHANNEL, ARRAY)
+    assert driver.calls == [tick, write, tick, write]
+    np.testing.assert_array_equal(np.hstack([w for _, w in driver.writes]),
+                                  [[0.1, 0.3], [0.2, 0.4]])
+    daq.close()
+
+
+def test_lateness_checking_needs_the_library_interpreter_or_the_method():
+    from unittest.mock import create_autospec
+
+    from nidaqmx._base_interpreter import BaseInterpreter
+
+    from drivers.nidaq import lateness
+
+    plain = create_autospec(BaseInterpreter, instance=True)  # e.g. nidaqmx's gRPC interpreter
+    assert not lateness.supported(plain)
+
+    class _Task:
+        _interpreter = plain
+        _handle = "task-1"
+
+    with pytest.raises(DriverError, match="needs DAQmx Wait For Next Sample Clock"):
+        lateness.wait_for_next_sample_clock(_Task(), 1.0)
 
 
 def test_a_late_read_without_data_reads_the_next_tick(driver, clock):

@@ -7,8 +7,9 @@ sample written and a sample read share a tick. Three timing modes map onto DAQmx
 - ``FINITE``: a finite buffered record; the output record is written before :meth:`start`.
 - ``CONTINUOUS``: buffered streams; output regeneration is off, so a stalled program makes the
   generation stop (and the watchdog zero the outputs) instead of replaying old samples.
-- ``SINGLE_POINT``: hardware-timed single point for a control loop. Each read waits for the next
-  tick; DAQmx reports a read or write that missed its tick, and those are counted in
+- ``SINGLE_POINT``: hardware-timed single point for a control loop. Each read first waits for the
+  next tick with DAQmx Wait For Next Sample Clock (:mod:`drivers.nidaq.lateness`); a tick the loop
+  had already missed, and a read or write DAQmx reports as late, count in
   :attr:`NidaqDaq.late_samples`.
 
 Samples move through nidaqmx's stream readers and writers into buffers allocated at
@@ -49,6 +50,7 @@ from drivers.base import (
     TimingMode,
 )
 from drivers.nidaq import device as dev
+from drivers.nidaq import lateness
 from drivers.nidaq.settings import NidaqSettings, normalize_terminal
 from drivers.nidaq.watchdog import OutputWatchdog
 
@@ -135,6 +137,7 @@ class NidaqAnalogInput(AnalogInput):
         s.require_reader()
         if s.timing.mode is not TimingMode.SINGLE_POINT:
             return self.read(1)[0]
+        s.wait_for_tick(s.ai_task, self._daq)
         for _attempt in range(2):
             try:
                 s.reader.read_one_sample(self._sample, s.settings.timeout_s)
@@ -239,6 +242,8 @@ class NidaqAnalogOutput(AnalogOutput):
             return
         self._check_range(values[:, None], "values")
         np.copyto(self._sample, values)
+        if s.reader is None:  # no inputs pace the loop: the outputs' own clock does
+            s.wait_for_tick(s.ao_task, self._daq)
         try:
             s.writer.write_one_sample(self._sample, s.settings.timeout_s)
         except DaqError as exc:
@@ -304,6 +309,7 @@ class _Session:
         mode = _ACQUISITION[t.mode]
         if self.inputs:
             self.ai_task = Task()
+            self._require_lateness(self.ai_task)
             for c in self.inputs:
                 self.ai_task.ai_channels.add_ai_voltage_chan(
                     c.physical, terminal_config=c.terminal, min_val=c.low_v, max_val=c.high_v)
@@ -315,6 +321,7 @@ class _Session:
         if not self.outputs:
             return
         self.ao_task = Task()
+        self._require_lateness(self.ao_task)
         for c in self.outputs:
             self.ao_task.ao_channels.add_ao_voltage_chan(c.physical, min_val=c.low_v,
                                                          max_val=c.high_v)
@@ -338,6 +345,14 @@ class _Session:
         if self.settings.watchdog:
             self.watchdog = OutputWatchdog(device, [c.physical for c in self.outputs],
                                            self.settings.watchdog_timeout_s, clock)
+
+    def _require_lateness(self, task: Task) -> None:
+        if self.timing.mode is TimingMode.SINGLE_POINT and not lateness.supported(
+                task._interpreter):
+            raise DriverError(
+                f"{self.settings.device}: SINGLE_POINT timing needs DAQmx Wait For Next Sample "
+                f"Clock, which nidaqmx's {type(task._interpreter).__name__} does not offer"
+            )
 
     def require_reader(self) -> None:
         if self.reader is None:
@@ -374,6 +389,16 @@ class _Session:
         np.copyto(view[:, self._staged:self._staged + n], block.T)
         self._staged += n
         return n
+
+    def wait_for_tick(self, task: Task, daq: NidaqDaq) -> None:
+        """Wait for the next single-point clock tick of ``task``, counting it if it was late."""
+        try:
+            if lateness.wait_for_next_sample_clock(task, self.settings.timeout_s):
+                self.late += 1
+        except DaqError as exc:
+            if exc.error_code not in LATE_READ_CODES:
+                daq._fail(exc, "waiting for the next sample clock")
+            self.late += 1
 
     def feed_watchdog(self) -> None:
         if self.watchdog is not None and self.running:
