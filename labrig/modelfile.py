@@ -1,0 +1,112 @@
+"""State-space models in HDF5 files: the layout shared by model files and run files.
+
+A model is a group holding datasets ``A``, ``B``, ``C``, ``D`` and attributes ``dt`` (seconds,
+0.0 for a continuous model), ``input_names`` and ``output_names`` (string arrays), plus any extra
+attributes. A reference ``"file.h5:/results/models/beam14"`` names a group inside a file; a bare path
+means the file's root group. Run files store models with the same layout under
+``/results/models/<name>``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import control
+import h5py
+import numpy as np
+
+from labrig.errors import ConfigError
+
+_STR = h5py.string_dtype(encoding="utf-8")
+
+
+def split_reference(path_or_ref: str | os.PathLike) -> tuple[Path, str]:
+    """``"runs/x.h5:/results/models/m"`` -> ``(Path("runs/x.h5"), "/results/models/m")``.
+
+    Example:
+        >>> split_reference("model.h5:/results/models/beam14")
+        (PosixPath('model.h5'), '/results/models/beam14')
+    """
+    text = os.fspath(path_or_ref)
+    file_part, sep, group = text.rpartition(":")
+    if sep and group.startswith("/") and len(file_part) > 1:
+        return Path(file_part), group
+    return Path(text), "/"
+
+
+def save_statespace(path: str | os.PathLike, sys: control.StateSpace, group: str = "/",
+                    **attrs: object) -> None:
+    """Write ``sys`` into ``group`` of the HDF5 file ``path`` (created or appended to; an existing
+    model in that group is replaced). Extra keyword arguments become attributes.
+
+    Example:
+        >>> import tempfile
+        >>> sys = control.ss([[-1.0]], [[1.0]], [[2.0]], [[0.0]], inputs=["u"], outputs=["y"])
+        >>> f = Path(tempfile.mkdtemp()) / "m.h5"
+        >>> save_statespace(f, sys, "/models/first", note="a first-order lag")
+        >>> load_statespace(f"{f}:/models/first").output_labels
+        ['y']
+    """
+    if not isinstance(sys, control.StateSpace):
+        raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
+    dt = sys.dt
+    if dt is True:
+        raise ValueError("sys has an unspecified sample time (dt=True); give it a number of seconds")
+    dt = 0.0 if not dt else float(dt)
+    with h5py.File(path, "a") as f:
+        g = f.require_group(group)
+        for name, value in zip("ABCD", (sys.A, sys.B, sys.C, sys.D), strict=True):
+            if name in g:
+                del g[name]
+            g.create_dataset(name, data=np.asarray(value, dtype=float))
+        g.attrs["dt"] = dt
+        g.attrs["input_names"] = np.array(sys.input_labels, dtype=_STR)
+        g.attrs["output_names"] = np.array(sys.output_labels, dtype=_STR)
+        for key, value in attrs.items():
+            g.attrs[key] = np.array(value, dtype=_STR) if isinstance(value, list | tuple) \
+                and value and all(isinstance(v, str) for v in value) else value
+
+
+def _names(g: h5py.Group, key: str, count: int, where: str) -> list[str]:
+    if key not in g.attrs:
+        raise ConfigError(where, f"{g.name}.{key}", f"an attribute with {count} names")
+    names = [v.decode() if isinstance(v, bytes) else str(v) for v in np.atleast_1d(g.attrs[key])]
+    if len(names) != count:
+        raise ConfigError(where, f"{g.name}.{key}", f"{count} names", names)
+    return names
+
+
+def load_statespace(path_or_ref: str | os.PathLike) -> control.StateSpace:
+    """Read a model written by :func:`save_statespace` (or a run file's ``/results/models/x``).
+
+    A ConfigError names the file and the group or dataset when something is missing or
+    inconsistent. Example: see :func:`save_statespace`.
+    """
+    path, group = split_reference(path_or_ref)
+    where = str(path)
+    if not path.is_file():
+        raise ConfigError(where, "file", "an existing HDF5 model file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ConfigError(where, "file", "an HDF5 file", str(exc)) from None
+    with f:
+        if group not in f or not isinstance(f[group], h5py.Group):
+            raise ConfigError(where, "group", "a group holding datasets A, B, C, D", group)
+        g = f[group]
+        mats = {}
+        for name in "ABCD":
+            if name not in g or not isinstance(g[name], h5py.Dataset):
+                raise ConfigError(where, f"{g.name}/{name}", "a dataset (matrix)")
+            mats[name] = np.atleast_2d(np.asarray(g[name][()], dtype=float))
+        a, b, c, d = (mats[k] for k in "ABCD")
+        n = a.shape[0]
+        if a.shape != (n, n) or b.shape[0] != n or c.shape[1] != n \
+                or d.shape != (c.shape[0], b.shape[1]):
+            raise ConfigError(where, g.name, "consistent shapes A (n, n), B (n, m), C (p, n), "
+                              "D (p, m)", {k: v.shape for k, v in mats.items()})
+        dt = float(g.attrs.get("dt", 0.0))
+        inputs = _names(g, "input_names", b.shape[1], where)
+        outputs = _names(g, "output_names", c.shape[0], where)
+    return control.ss(a, b, c, d, dt, inputs=inputs, outputs=outputs)
