@@ -486,7 +486,8 @@ def test_single_point_outputs_alone_wait_on_their_own_clock(driver, clock):
                                     AcquisitionType.HW_TIMED_SINGLE_POINT.value, 1) in driver.calls
     daq.start()
     driver.reset_calls()
-    ao.write(np.array([[0.1, 0.2], [0.3, 0.4]]))
+    ao.write_sample(np.array([0.1, 0.2]))
+    ao.write_sample(np.array([0.3, 0.4]))
     tick = call.wait_for_next_sample_clock("task-1", 10.0)
     write = call.write_analog_f64("task-1", 1, False, 10.0, GROUP_BY_CHANNEL, ARRAY)
     assert driver.calls == [tick, write, tick, write]
@@ -723,19 +724,46 @@ def test_over_range_flags_follow_the_channel_range(clock):
         daq.close()
 
 
-def test_output_values_outside_the_range_are_refused_before_daqmx(driver, clock):
+def test_output_values_beyond_the_range_are_clipped_and_nan_refused(driver, clock):
     daq = opened(driver, clock)
-    _, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0), {},
-                          {"act1": ChannelSpec("ao0", (-5.0, 5.0)), "act2": ChannelSpec("ao1")})
+    outs = {"act1": ChannelSpec("ao0", (-5.0, 5.0)), "act2": ChannelSpec("ao1")}
+    _, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0), {}, outs)
     daq.start()
     driver.reset_calls()
-    with pytest.raises(ValueError, match=r"output 'act1' has values in \[6, 6\] V, outside"):
-        ao.write_sample(np.array([6.0, 0.0]))
-    with pytest.raises(ValueError, match=r"output 'act2'.*not finite"):
+    ao.write_sample(np.array([6.0, -12.0]))  # the DAC saturates at the range, as in drivers.sim
+    np.testing.assert_array_equal(driver.writes[-1][1], [[5.0], [-10.0]])
+    assert ao.clipped_samples == 2
+    n_calls = len(driver.calls)
+    with pytest.raises(ValueError, match=r"output 'act2' has values that are not numbers"):
         ao.write_sample(np.array([0.0, np.nan]))
     with pytest.raises(ValueError, match=r"values must be shaped \(2,\)"):
         ao.write_sample(np.zeros(3))
-    assert driver.calls == []
+    assert len(driver.calls) == n_calls
+    daq.close()
+
+
+def test_finite_records_are_clipped_too(driver, clock):
+    daq = opened(driver, clock)
+    _, ao = daq.configure(Timing(TimingMode.FINITE, 1000.0, 4), {}, {"act1": ChannelSpec("ao0")})
+    ao.write(np.array([[1.0], [11.0], [-11.0]]))
+    daq.start()
+    np.testing.assert_array_equal(driver.writes[0][1], [[1.0, 10.0, -10.0, 0.0]])
+    assert ao.clipped_samples == 2
+    daq.close()
+
+
+def test_the_single_point_and_block_calls_belong_to_their_modes(driver, clock):
+    daq = opened(driver, clock)
+    ai, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0), BEAM_IN, BEAM_OUT)
+    with pytest.raises(DriverError, match=r"read_into\(\) in SINGLE_POINT mode; use read_sample"):
+        ai.read(10)
+    with pytest.raises(DriverError, match=r"write\(\) in SINGLE_POINT mode; use write_sample"):
+        ao.write(np.zeros((1, 2)))
+    ai, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0), BEAM_IN, BEAM_OUT)
+    with pytest.raises(DriverError, match=r"read_sample\(\) needs SINGLE_POINT timing"):
+        ai.read_sample()
+    with pytest.raises(DriverError, match=r"write_sample\(\) needs SINGLE_POINT timing"):
+        ao.write_sample(np.zeros(2))
     daq.close()
 
 

@@ -114,9 +114,11 @@ class NidaqAnalogInput(AnalogInput):
         n, nch = buffer.shape
         if nch != len(self.channels):
             raise ValueError(f"buffer has {nch} columns, the DAQ has {len(self.channels)} inputs")
+        s.require_reader()
+        if s.timing.mode is TimingMode.SINGLE_POINT:
+            raise DriverError("read_into() in SINGLE_POINT mode; use read_sample()")
         if n == 0:
             return 0
-        s.require_reader()
         view = s.input_view(n)
         timeout = n / self.sample_rate_hz + s.settings.timeout_s
         try:
@@ -136,7 +138,7 @@ class NidaqAnalogInput(AnalogInput):
         s = self._session
         s.require_reader()
         if s.timing.mode is not TimingMode.SINGLE_POINT:
-            return self.read(1)[0]
+            raise DriverError("read_sample() needs SINGLE_POINT timing")
         s.wait_for_tick(s.ai_task, self._daq)
         for _attempt in range(2):
             try:
@@ -187,16 +189,21 @@ class NidaqAnalogOutput(AnalogOutput):
         self._ch_max = np.zeros(len(chans))
         self._ch_min = np.zeros(len(chans))
         self._sample = np.zeros(len(chans))
+        self.clipped_samples = 0
+        """Output values clipped into their channel's range so far (as a DAC saturates)."""
 
     def write(self, block: np.ndarray) -> int:
         """Queue ``block`` (volts, shape ``(n, channels)``); returns the samples accepted.
 
         In ``FINITE`` mode the record is written before :meth:`NidaqDaq.start` (the rest of it is
         0 V); in ``CONTINUOUS`` mode blocks stream into the device buffer, before and after start.
+        Values beyond a channel's range are clipped into it and counted in ``clipped_samples``.
         Example: ``ao.write(np.zeros((1000, 2)))`` is 1000.
         """
         s = self._session
         s.require_writer()
+        if s.timing.mode is TimingMode.SINGLE_POINT:
+            raise DriverError("write() in SINGLE_POINT mode; use write_sample()")
         block = np.asarray(block, dtype=np.float64)
         if block.ndim != 2 or block.shape[1] != len(self.channels):
             raise ValueError(f"block must be shaped (samples, {len(self.channels)}), "
@@ -204,13 +211,8 @@ class NidaqAnalogOutput(AnalogOutput):
         n = block.shape[0]
         if n == 0:
             return 0
-        self._check_range(block.T, "block")
-        if s.timing.mode is TimingMode.SINGLE_POINT:
-            for row in block:
-                self.write_sample(row)
-            return n
         if s.timing.mode is TimingMode.FINITE:
-            return s.stage_finite(block)
+            return s.stage_finite(block, self._condition)
         if not s.running and s.written + n > s.buffer_samples:
             raise DriverError(
                 f"before start() at most {s.buffer_samples} samples fit the output buffer "
@@ -218,6 +220,7 @@ class NidaqAnalogOutput(AnalogOutput):
             )
         view = s.output_view(n)
         np.copyto(view, block.T)
+        self._condition(view, "block")
         timeout = n / self.sample_rate_hz + s.settings.timeout_s
         try:
             done = s.writer.write_many_sample(view, timeout)
@@ -238,10 +241,9 @@ class NidaqAnalogOutput(AnalogOutput):
         if values.shape != (len(self.channels),):
             raise ValueError(f"values must be shaped ({len(self.channels)},), got {values.shape}")
         if s.timing.mode is not TimingMode.SINGLE_POINT:
-            self.write(values[None, :])
-            return
-        self._check_range(values[:, None], "values")
+            raise DriverError("write_sample() needs SINGLE_POINT timing")
         np.copyto(self._sample, values)
+        self._condition(self._sample[:, None], "values")
         if s.reader is None:  # no inputs pace the loop: the outputs' own clock does
             s.wait_for_tick(s.ao_task, self._daq)
         try:
@@ -252,17 +254,18 @@ class NidaqAnalogOutput(AnalogOutput):
             s.late += 1
         s.feed_watchdog()
 
-    def _check_range(self, by_channel: np.ndarray, what: str) -> None:
-        np.max(by_channel, axis=1, out=self._ch_max)
-        np.min(by_channel, axis=1, out=self._ch_min)
-        bad = ~((self._ch_min >= self._low) & (self._ch_max <= self._high))
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"{what}: output {self.channels[i]!r} has values in "
-                f"[{self._ch_min[i]:g}, {self._ch_max[i]:g}] V, outside its range "
-                f"[{self._low[i]:g}, {self._high[i]:g}] V (or not finite)"
-            )
+    def _condition(self, view: np.ndarray, what: str) -> None:
+        """Refuse NaN and clip ``view`` (``(channels, n)``, in place) into the channel ranges."""
+        np.max(view, axis=1, out=self._ch_max)
+        np.min(view, axis=1, out=self._ch_min)
+        if np.isnan(self._ch_max).any():
+            i = int(np.flatnonzero(np.isnan(self._ch_max))[0])
+            raise ValueError(f"{what}: output {self.channels[i]!r} has values that are not "
+                             "numbers (NaN); nothing was written")
+        if (self._ch_max > self._high).any() or (self._ch_min < self._low).any():
+            low, high = self._low[:, None], self._high[:, None]
+            self.clipped_samples += int(np.count_nonzero((view > high) | (view < low)))
+            np.clip(view, low, high, out=view)
 
 
 class _Session:
@@ -376,8 +379,9 @@ class _Session:
             self._out_flat = np.zeros(size)
         return self._out_flat[:size].reshape(len(self.outputs), n)
 
-    def stage_finite(self, block: np.ndarray) -> int:
-        """Append ``block`` to the finite output record written at start."""
+    def stage_finite(self, block: np.ndarray,
+                     condition: Callable[[np.ndarray, str], None]) -> int:
+        """Append ``block`` (``(n, channels)``) to the finite output record written at start."""
         if self.running:
             raise DriverError("in FINITE mode the output record is written before start()")
         n = block.shape[0]
@@ -386,7 +390,9 @@ class _Session:
             raise DriverError(f"the FINITE output record is {total} samples "
                               f"(Timing.samples_per_channel); {self._staged + n} were written")
         view = self._out_flat.reshape(len(self.outputs), total)
-        np.copyto(view[:, self._staged:self._staged + n], block.T)
+        part = view[:, self._staged:self._staged + n]
+        np.copyto(part, block.T)
+        condition(part, "block")
         self._staged += n
         return n
 
