@@ -347,7 +347,7 @@ def plate(
     sen = [k for k, p in enumerate(patches) if p.role == "sensor"]
     labels = np.array(["UZ", "ROTY", "ROTX", "WXY"])
     structure = PiezoStructure(
-        M=M.tocsr(), K=((K + K.T) * 0.5).tocsr(),
+        M=((M + M.T) * 0.5).tocsr(), K=((K + K.T) * 0.5).tocsr(),
         K_ua=sp.csr_matrix(Kuv[:, act]), K_us=sp.csr_matrix(Kuv[:, sen]),
         K_aa=-np.diag(caps[act]), K_ss=-np.diag(caps[sen]), K_as=np.zeros((len(act), len(sen))),
         actuators=tuple(patches[k].name for k in act), sensors=tuple(patches[k].name for k in sen),
