@@ -357,6 +357,10 @@ class RerunSink:
                           f"is complete in {self.rrd_path}", RuntimeWarning, stacklevel=2)
         self.recording.disconnect()
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def stop_viewer(self) -> None:
         """Stop the viewer or server this sink started (it outlives the run otherwise, so the
         dashboard stays open); one that was already running is left alone."""

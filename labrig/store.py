@@ -483,6 +483,11 @@ class RunWriter:
             try:
                 for state in self._streams.values():
                     self._write_pending(state)
+                    end = state.committed + state.fill
+                    if state.dataset.shape[0] != end:
+                        state.dataset.resize((end, state.channels))
+                if self._events.shape[0] != self._events_written:
+                    self._events.resize((self._events_written,))
                 attrs = self._file.attrs
                 attrs["status"] = status
                 attrs["end_time"] = utc_now_iso()

@@ -1,0 +1,271 @@
+"""The Experiment context: metadata, sinks on the rig, results, and the fail-safe exit paths
+(completed, failed, Ctrl-C and SIGTERM in a real subprocess, a failing safe stop)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import control
+import h5py
+import numpy as np
+import pytest
+
+from labrig.experiment import Experiment, new_run_id
+from labrig.store import open_run
+
+CALIBRATION = """# bench rig for the tests
+name = "bench"
+sample_rate_hz = 1000.0  # one kHz
+[channels]
+sensor = "ai0"
+"""
+
+BENCH_RIG = textwrap.dedent(
+    '''
+    import numpy as np
+
+    class BenchRig:
+        """A rig-shaped object: streams blocks to its sinks and zeroes its outputs on safe_stop."""
+
+        def __init__(self, calibration_path, name="bench"):
+            self.name = name
+            self.calibration_path = calibration_path
+            self.sinks = []
+            self.outputs_v = np.zeros(2)
+            self.amplifier_enabled = False
+            self.safe_stops = []
+            self.fail_safe_stop = False
+            self.sent = 0
+
+        def start(self):
+            self.amplifier_enabled = True
+            self.outputs_v[:] = [1.5, -2.0]
+            for s in self.sinks:
+                s.open_stream("sensors", ["sensor"], ["V"], 1000.0)
+                s.open_stream("actuators", ["act1", "act2"], ["V", "V"], 1000.0)
+
+        def step(self, n=100):
+            k = np.arange(self.sent, self.sent + n)
+            y = np.sin(2 * np.pi * 80.0 * k / 1000.0)[:, None]
+            u = np.tile(self.outputs_v, (n, 1))
+            for s in self.sinks:
+                s.write_block("sensors", y)
+                s.write_block("actuators", u)
+            self.sent += n
+
+        def safe_stop(self):
+            self.safe_stops.append([getattr(s, "closed", None) for s in self.sinks])
+            self.outputs_v[:] = 0.0
+            self.amplifier_enabled = False
+            if self.fail_safe_stop:
+                raise RuntimeError("amplifier did not answer")
+    '''
+)
+namespace: dict = {}
+exec(compile(BENCH_RIG, "bench_rig", "exec"), namespace)
+BenchRig = namespace["BenchRig"]
+
+
+@pytest.fixture
+def calibration(tmp_path: Path) -> Path:
+    path = tmp_path / "bench.toml"
+    path.write_text(CALIBRATION)
+    return path
+
+
+def test_completed_run_records_metadata_streams_results(tmp_path: Path,
+                                                        calibration: Path) -> None:
+    rig = BenchRig(calibration)
+    plant = control.ss([[-1.0]], [[1.0]], [[2.0]], [[0.0]], 0, inputs=["act1"],
+                       outputs=["sensor"])
+    with Experiment("beam-80hz", rig=rig, params={"f_hz": 80.0, "amp_v": [1, 2]},
+                    out=tmp_path / "runs", seeds={"noise": 11}) as run:
+        assert rig.sinks == run.sinks and len(rig.sinks) == 2
+        rig.start()
+        for _ in range(25):
+            rig.step()
+        run.event("controller_on", "K5 engaged", t=1.25)
+        run.save_model("beam1", plant)
+        run.save_controller("k1", control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 1e-3))
+        run.metric("peak_v", 1.0, "V")
+        run.headline("reduction_80hz", 80.5, "%")
+        run.save_array("frf", np.arange(6.0).reshape(2, 3), unit="V/V")
+        noise = run.rng("disturbance").standard_normal(3)
+    assert run.status == "completed"
+    assert rig.sinks == [] and rig.safe_stops == [[False, False]]
+    assert rig.outputs_v.tolist() == [0.0, 0.0] and not rig.amplifier_enabled
+    assert run.path == tmp_path / "runs" / run.id / "run.h5" and run.rrd_path.is_file()
+
+    with open_run(run.path) as back:
+        meta = back.metadata
+        assert meta["status"] == "completed" and meta["experiment"] == "beam-80hz"
+        assert meta["run_id"] == run.id and meta["rig"] == "bench"
+        assert meta["parameters"] == {"f_hz": 80.0, "amp_v": [1, 2]}
+        assert meta["seeds"]["noise"] == 11
+        seed = meta["seeds"]["disturbance"]
+        np.testing.assert_array_equal(np.random.default_rng(seed).standard_normal(3), noise)
+        assert meta["calibration"] == CALIBRATION
+        assert meta["calibration_sha256"] == hashlib.sha256(CALIBRATION.encode()).hexdigest()
+        assert meta["calibration_path"] == str(calibration.resolve())
+        assert meta["script_path"] == str(Path(__file__).resolve())
+        assert meta["script_sha256"] == hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+        for lib in ("labrig", "numpy", "scipy", "control", "h5py", "rerun_sdk", "python"):
+            assert meta[f"version_{lib}"], lib
+        assert meta["version_numpy"] == np.__version__
+        assert meta["start_time"].endswith("Z") and meta["end_time"] >= meta["start_time"]
+        y = back.streams["sensors"].data
+        assert y.shape == (2500, 1)
+        np.testing.assert_array_equal(
+            y[:, 0], np.sin(2 * np.pi * 80.0 * np.arange(2500) / 1000.0))
+        np.testing.assert_array_equal(back.streams["actuators"].data[0], [1.5, -2.0])
+        kinds = [e.kind for e in back.events]
+        assert kinds == ["controller_on", "safe_stop"]
+        assert back.events[0].t == 1.25
+        res = back.results
+        np.testing.assert_array_equal(res.models["beam1"].C, [[2.0]])
+        assert res.controllers["k1"].dt == 1e-3
+        assert back.headline == ("reduction_80hz", (80.5, "%"))
+        assert res.metrics["peak_v"] == (1.0, "V")
+        assert res.array_attrs["frf"] == {"unit": "V/V"}
+
+
+def test_failed_run_records_the_error_and_zeroes_the_rig(tmp_path: Path,
+                                                         calibration: Path) -> None:
+    rig = BenchRig(calibration)
+    with pytest.raises(ZeroDivisionError):
+        with Experiment("breaks", rig=rig, out=tmp_path, live="off") as run:
+            rig.start()
+            rig.step()
+            _ = 1 / 0
+    assert run.status == "failed" and run.error == "ZeroDivisionError: division by zero"
+    assert rig.outputs_v.tolist() == [0.0, 0.0] and rig.sinks == []
+    assert not run.rrd_path.exists()
+    with open_run(run.path) as back:
+        assert back.status == "failed"
+        assert back.metadata["error"] == "ZeroDivisionError: division by zero"
+        assert "test_experiment.py" in back.metadata["traceback"]
+        assert back.events[-1].kind == "safe_stop"
+        assert back.streams["sensors"].n_samples == 100
+
+
+def test_a_failing_safe_stop_fails_the_run(tmp_path: Path, calibration: Path) -> None:
+    rig = BenchRig(calibration)
+    rig.fail_safe_stop = True
+    with Experiment("stuck", rig=rig, out=tmp_path, live="off") as run:
+        rig.start()
+    assert run.status == "failed"
+    with open_run(run.path) as back:
+        assert back.metadata["error"] == ("safe stop failed: RuntimeError: amplifier did not "
+                                          "answer")
+        assert back.events[-1].kind == "safe_stop_failed"
+
+
+def test_run_without_rig_and_with_an_int_seed(tmp_path: Path) -> None:
+    with Experiment("design-study", params={"order": 5}, out=tmp_path, live="off",
+                    seeds=42) as run:
+        run.metric("gamma", 1.7, "1")
+    with open_run(run.path) as back:
+        assert back.metadata["seeds"] == {"seed": 42}
+        assert back.metadata["rig"] == "" and back.metadata["calibration"] == ""
+        assert back.results.metrics["gamma"] == (1.7, "1")
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
+def test_git_commit_and_dirty_flag_of_the_scripts_working_tree(tmp_path: Path) -> None:
+    repo = tmp_path / "lab"
+    repo.mkdir()
+    script = repo / "exp.py"
+    script.write_text("print('experiment')\n")
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@example.org"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "exp.py"], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "first"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], check=True, capture_output=True,
+                          text=True).stdout.strip()
+    with Experiment("clean", out=tmp_path / "runs", live="off", script=script) as clean:
+        pass
+    script.write_text("print('edited')\n")
+    with Experiment("dirty", out=tmp_path / "runs", live="off", script=script) as dirty:
+        pass
+    with open_run(clean.path) as a, open_run(dirty.path) as b:
+        assert a.metadata["git_commit"] == head and a.metadata["git_dirty"] == "no"
+        assert a.metadata["script"] == "print('experiment')\n"
+        assert b.metadata["git_commit"] == head and b.metadata["git_dirty"] == "yes"
+
+
+def test_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="live must be one of"):
+        Experiment("x", live="stream", out=tmp_path)
+    with pytest.raises(TypeError, match="lacks \\['sinks', 'safe_stop'\\]"):
+        Experiment("x", rig=type("R", (), {"name": "r"})(), out=tmp_path)
+    with pytest.raises(ValueError, match="name must be a non-empty string"):
+        Experiment(" ", out=tmp_path)
+    with pytest.raises(TypeError, match="params must be a mapping"):
+        Experiment("x", params=[1, 2], out=tmp_path)
+    run = Experiment("x", out=tmp_path, live="off")
+    with pytest.raises(Exception, match="not running"):
+        run.metric("m", 1.0)
+    a, b = new_run_id(), new_run_id()
+    assert a != b and len(a) == len("20261212T050102Z-3fa9c1") and a[8] == "T"
+
+
+CHILD = BENCH_RIG + textwrap.dedent(
+    """
+    import json, sys, time
+    from labrig.experiment import Experiment
+    rig = BenchRig(sys.argv[2])
+    try:
+        with Experiment("interrupted", rig=rig, out=sys.argv[1]) as run:
+            rig.start()
+            print(run.path, flush=True)
+            while True:
+                rig.step(50)
+                time.sleep(0.005)
+    except KeyboardInterrupt as exc:
+        print(json.dumps({"outputs": rig.outputs_v.tolist(), "enabled": rig.amplifier_enabled,
+                          "sinks": len(rig.sinks), "exc": type(exc).__name__}), flush=True)
+        sys.exit(130)
+    """
+)
+
+
+@pytest.mark.parametrize(("signum", "error"), [(signal.SIGINT, "KeyboardInterrupt"),
+                                               (signal.SIGTERM, "SIGTERM")])
+def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complete(
+        tmp_path: Path, calibration: Path, signum: int, error: str) -> None:
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path), str(calibration)],
+                             stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    path = Path(child.stdout.readline().strip())
+    assert path.name == "run.h5"
+    deadline_blocks = 0
+    while deadline_blocks < 100:
+        with open_run(path) as live:
+            if live.streams["sensors"].n_samples > 0:
+                break
+        deadline_blocks += 1
+        time.sleep(0.05)
+    child.send_signal(signum)
+    out, _ = child.communicate(timeout=30)
+    assert child.returncode == 130
+    state = json.loads(out.strip().splitlines()[-1])
+    assert state == {"outputs": [0.0, 0.0], "enabled": False, "sinks": 0,
+                     "exc": "RunTerminated" if signum == signal.SIGTERM else "KeyboardInterrupt"}
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"] == "aborted" and f.attrs["error"] == error
+        assert f.attrs["end_time"]
+        n = f["streams/sensors/data"].shape[0]
+        assert n > 0
+        np.testing.assert_array_equal(f["streams/sensors/data"][:, 0],
+                                      np.sin(2 * np.pi * 80.0 * np.arange(n) / 1000.0))
+        assert f["events"][-1]["kind"].decode() == "safe_stop"
+    with open_run(path) as back:
+        assert back.effective_status == "aborted"
