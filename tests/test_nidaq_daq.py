@@ -205,7 +205,7 @@ def test_a_missing_channel_is_named_with_the_channels_that_exist(driver, clock):
         daq.configure(timing, {"sensor": ChannelSpec("ai12")}, {})
     with pytest.raises(DriverError, match=r"'act2'.*analog output 'Dev1/ao9' does not exist"):
         daq.configure(timing, {}, {"act2": ChannelSpec("ao9")})
-    with pytest.raises(DriverError, match=r"'act1'.*on device 'Dev2'.*\[daq\] device 'Dev1'"):
+    with pytest.raises(DriverError, match=r"'act1'.*on device 'Dev2'.*\[daq.nidaq\] device 'Dev1'"):
         daq.configure(timing, {}, {"act1": ChannelSpec("Dev2/ao0")})
     assert driver.calls == []
 
@@ -255,15 +255,18 @@ def test_an_unsupported_terminal_configuration_is_named(clock):
 
 
 @pytest.mark.parametrize(("settings", "error", "match"), [
-    ({}, ValueError, r"\[daq\] device is required"),
-    ({"device": "Dev1/ai0"}, ValueError, r"\[daq\] device must be a DAQmx device name"),
+    ({}, ValueError, r"\[daq.nidaq\] device is required"),
+    ({"device": "Dev1/ai0"}, ValueError, r"\[daq.nidaq\] device must be a DAQmx device name"),
     ({"device": "Dev1", "watchdog_timeout": 1}, ValueError, r"unknown key\(s\) watchdog_timeout"),
     ({"device": "Dev1", "watchdog_timeout_s": -1}, ValueError, r"watchdog_timeout_s must be a "
                                                                r"positive number"),
-    ({"device": "Dev1", "watchdog": "yes"}, TypeError, r"\[daq\] watchdog must be true or false"),
+    ({"device": "Dev1", "watchdog": "yes"}, TypeError, r"watchdog must be true or false"),
+    ({"device": "Dev1", "terminals": {"ai0": "balanced"}}, ValueError,
+     r"\[daq.nidaq.terminals\] ai0 must be one of"),
+    ({"device": "Dev1", "extra": {"a": 1}}, ValueError, r"has unknown key\(s\) extra"),
     ({"device": "Dev1", "terminal_config": "single"}, ValueError, r"terminal_config must be one "
                                                                   r"of default, rse, nrse"),
-    ({"device": "Dev1", "sync": "pfi0"}, ValueError, r"\[daq\] sync must be one of"),
+    ({"device": "Dev1", "sync": "pfi0"}, ValueError, r"\[daq.nidaq\] sync must be one of"),
 ])
 def test_bad_settings_name_the_key(driver, settings, error, match):
     with pytest.raises(error, match=match):
@@ -326,6 +329,24 @@ def test_continuous_mode_calls_and_data(driver, clock):
     daq.close()
     assert driver.calls == sequence(shutdown(None, None, "task-3", running=False),
                                     clear("task-1", "task-2", "task-3", "watchdog"))
+
+
+def test_terminal_configuration_per_channel_overrides_the_default(clock):
+    ins = {"a": ChannelSpec("ai0"), "b": ChannelSpec("ai1"), "c": ChannelSpec("ai2"),
+           "d": ChannelSpec("ai3", terminal="pseudo_diff")}
+    d = Driver(FakeDevice(term_cfgs=15))
+    with d.installed():
+        daq = opened(d, clock, terminal_config="diff",
+                     terminals={"ai1": "rse", "Dev1/ai2": "nrse"})
+        daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0), ins, {})
+        made = [c for c in d.calls if c[0] == "create_ai_voltage_chan"]
+        assert [(c[1][1], c[1][3]) for c in made] == [
+            ("Dev1/ai0", TerminalConfiguration.DIFF.value),
+            ("Dev1/ai1", TerminalConfiguration.RSE.value),
+            ("Dev1/ai2", TerminalConfiguration.NRSE.value),
+            ("Dev1/ai3", TerminalConfiguration.PSEUDO_DIFF.value),
+        ]
+        daq.close()
 
 
 def test_continuous_mode_prefills_zeros_when_nothing_was_written(driver, clock):
@@ -658,7 +679,7 @@ def test_a_device_without_ao_watchdog_says_to_turn_it_off(driver, clock):
     daq = opened(driver, clock)
     driver.interpreter.cfg_watchdog_ao_expir_states.side_effect = DaqError("not supported", -200452)
     with pytest.raises(DriverError, match=r"(?s)cannot drive analog outputs Dev1/ao0, Dev1/ao1 to "
-                                          r"0 V.*set \[daq\] watchdog = false"):
+                                          r"0 V.*set \[daq.nidaq\] watchdog = false"):
         daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
     assert driver.calls[-5:] == [
         call.cfg_watchdog_ao_expir_states("watchdog", "Dev1/ao0:1", ARRAY, ARRAY),

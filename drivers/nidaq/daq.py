@@ -216,7 +216,8 @@ class NidaqAnalogOutput(AnalogOutput):
         if not s.running and s.written + n > s.buffer_samples:
             raise DriverError(
                 f"before start() at most {s.buffer_samples} samples fit the output buffer "
-                f"(Timing.samples_per_channel or [daq] buffer_s); {s.written + n} were written"
+                f"(Timing.samples_per_channel or [daq.nidaq] buffer_s); "
+                f"{s.written + n} were written"
             )
         view = s.output_view(n)
         np.copyto(view, block.T)
@@ -524,7 +525,7 @@ class NidaqDaq(Daq):
 
         ``ChannelSpec.physical`` is ``"ai0"``/``"ao1"`` or ``"Dev1/ai0"``; ``ChannelSpec.terminal``
         is one of ``default, rse, nrse, diff, pseudo_diff`` (``default`` takes
-        ``[daq] terminal_config``). Example: see :class:`NidaqDaq`.
+        ``[daq.nidaq] terminal_config`` or ``terminals``). Example: see :class:`NidaqDaq`.
         """
         if not isinstance(timing, Timing):
             raise TypeError(f"timing must be a drivers.base.Timing, got {type(timing).__name__}")
@@ -635,7 +636,7 @@ class NidaqDaq(Daq):
                 chans.append(_Channel(name, full, low, high))
                 continue
             if terminal == "default":
-                terminal = self.settings.terminal_config
+                terminal = self.settings.terminal_for(full)
             chans.append(_Channel(name, full, low, high, _TERMINALS[terminal]))
         return chans
 

@@ -84,7 +84,7 @@ def find_device(system: Any, name: str) -> tuple[Any, DeviceInfo]:
     if name not in names:
         found = ", ".join(repr(n) for n in names) if names else "none"
         raise DriverError(
-            f"[daq] device {name!r} does not exist in NI-DAQmx; devices found: {found} "
+            f"[daq.nidaq] device {name!r} does not exist in NI-DAQmx; devices found: {found} "
             "(device names are shown by NI MAX)"
         )
     device = system.devices[name]
@@ -115,7 +115,7 @@ def physical_channel(info: DeviceInfo, physical: str, logical: str, kind: str) -
     if device_part != info.name:
         raise DriverError(
             f"channel {logical!r}: {physical!r} is on device {device_part!r}, but every channel "
-            f"of this DAQ must be on [daq] device {info.name!r} (one sample clock)"
+            f"of this DAQ must be on [daq.nidaq] device {info.name!r} (one sample clock)"
         )
     available = info.ai_channels if kind == "ai" else info.ao_channels
     if full not in available:

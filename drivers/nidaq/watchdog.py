@@ -46,8 +46,8 @@ class OutputWatchdog:
             self._task = WatchdogTask(device, timeout=self.timeout_s)
         except DaqError as exc:
             raise DriverError(
-                f"{device}: could not create the DAQmx watchdog task ([daq] watchdog_timeout_s = "
-                f"{self.timeout_s:g}): {exc}"
+                f"{device}: could not create the DAQmx watchdog task "
+                f"([daq.nidaq] watchdog_timeout_s = {self.timeout_s:g}): {exc}"
             ) from exc
         states = [AOExpirationState(ch, 0.0, WatchdogAOExpirState.VOLTAGE) for ch in self.channels]
         try:
@@ -57,7 +57,7 @@ class OutputWatchdog:
             raise DriverError(
                 f"{device}: the watchdog cannot drive analog outputs {', '.join(self.channels)} to "
                 f"0 V on expiration ({exc}); if this device has no analog-output watchdog, set "
-                "[daq] watchdog = false to run with software zeroing only"
+                "[daq.nidaq] watchdog = false to run with software zeroing only"
             ) from exc
 
     def start(self) -> None:
