@@ -114,7 +114,8 @@ def lowest_modes(
         sigma = -(shift_rad_s**2)
         lu = spla.splu((K - sigma * M).tocsc())
         op = spla.LinearOperator((n, n), matvec=lu.solve, dtype=float)
-        lam, phi = spla.eigsh(K, n_modes, M, sigma=sigma, which="LM", OPinv=op)
+        v0 = np.random.default_rng(0).standard_normal(n)  # reproducible runs
+        lam, phi = spla.eigsh(K, n_modes, M, sigma=sigma, which="LM", OPinv=op, v0=v0)
         order = np.argsort(lam)
         lam, phi = lam[order], phi[:, order]
     omega = np.sqrt(np.clip(lam, 0.0, None))
