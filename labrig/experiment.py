@@ -15,7 +15,9 @@ SIGTERM) or ``failed`` (with the error text and traceback).
 
 The rig is duck-typed; the attributes used are ``name``, ``calibration_path`` (and
 ``calibration_text`` when present, else the file is read), ``sinks`` (a list) and
-``safe_stop()``; ``sensor_grid`` (rows, columns), when present, sets the RMS-per-patch view.
+``safe_stop()``; ``sensor_grid`` (rows, columns), when present, sets the RMS-per-patch view; and
+``time_s``, when present, is the rig's clock: it is set to 0 when the run starts, so streams and
+events share the run's time axis, and :meth:`Experiment.event` stamps events with it.
 
 Example::
 
@@ -196,6 +198,8 @@ class Experiment:
         self.folder.mkdir(parents=True, exist_ok=False)
         self.writer = RunWriter(self.path, self._metadata())
         self._start = time.monotonic()
+        if self.rig is not None and hasattr(self.rig, "time_s"):
+            self.rig.time_s = 0.0
         self.status = "running"
         try:
             self.live_sink = make_live_sink(self.live, self.rrd_path, **self._live_kwargs())
@@ -276,7 +280,7 @@ class Experiment:
         for sink in (self.writer, self.live_sink):
             if sink is not None and not getattr(sink, "closed", False):
                 try:
-                    sink.event(self.elapsed_s, kind, message)
+                    sink.event(self.now_s, kind, message)
                 except LabrigError:
                     pass
 
@@ -348,16 +352,23 @@ class Experiment:
         """Seconds since the run started (wall clock, monotonic)."""
         return time.monotonic() - self._start if self._start else 0.0
 
+    @property
+    def now_s(self) -> float:
+        """The run's time for events: the rig's clock (``rig.time_s``, seconds of samples since
+        the run started) when the rig has one, else :attr:`elapsed_s`."""
+        clock = getattr(self.rig, "time_s", None) if self.rig is not None else None
+        return float(clock) if clock is not None else self.elapsed_s
+
     def _writer(self) -> RunWriter:
         if self.writer is None or self.writer.closed:
             raise LabrigError(f"run {self.id} is not running (use it inside its with block)")
         return self.writer
 
     def event(self, kind: str, message: str = "", t: float | None = None) -> None:
-        """Record an event in the run file and the live view; ``t`` in seconds since the start
-        (default: now). Example: ``run.event("controller_on", "K5 engaged")``."""
+        """Record an event in the run file and the live view; ``t`` in seconds on the run's time
+        axis (default: :attr:`now_s`). Example: ``run.event("controller_on", "K5 engaged")``."""
         writer = self._writer()
-        when = self.elapsed_s if t is None else float(t)
+        when = self.now_s if t is None else float(t)
         writer.event(when, kind, message)
         if self.live_sink is not None:
             self.live_sink.event(when, kind, message)

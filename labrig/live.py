@@ -3,7 +3,8 @@
 :class:`RerunSink` implements :class:`labrig.sink.Sink` over its own ``rerun.RecordingStream`` (one
 per run). Blocks go out with ``send_columns`` on the ``time`` timeline (seconds since the run's
 start), one entity per logical channel (``/rig/sensor``, ``/rig/act1``; streams other than
-``sensors`` and ``actuators`` go to ``/<stream>/<channel>``), with the unit in the series name
+``sensors`` and ``actuators``, or their repeats ``sensors_2``..., go to ``/<stream>/<channel>``),
+with the unit in the series name
 (``sensor [V]``). Events become text-log entries at ``/events``. From the ``sensors`` stream the
 sink also logs a live amplitude spectrum per sensor (``/spectrum/<sensor>``, a bar chart over
 frequency in Hz) and, for a rig whose sensors form a grid (the plate's 5 x 5), the RMS vibration
@@ -195,6 +196,7 @@ class RerunSink:
         self._closed = False
         self._sensors: list[str] = []
         self._actuators: list[str] = []
+        self._sensor_stream = ""
         self._layout: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
         self._ring: np.ndarray | None = None
         self._ring_pos = 0
@@ -281,7 +283,8 @@ class RerunSink:
         self._check_open()
         if name in self._streams:
             self._send(self._streams[name])
-        prefix = "/rig" if name in ("sensors", "actuators") else f"/{name}"
+        role = _role(name)
+        prefix = "/rig" if role else f"/{name}"
         paths = [f"{prefix}/{c}" for c in channels]
         for path, channel, unit in zip(paths, channels, units, strict=True):
             self.recording.log(path, rr.SeriesLines(names=[f"{channel} [{unit}]"]), static=True)
@@ -290,17 +293,18 @@ class RerunSink:
             name=name, paths=paths, sample_rate_hz=float(sample_rate_hz), t0=float(t0),
             batch=batch, buffer=np.empty((len(channels), batch)),
         )
-        if name == "sensors":
+        if role == "sensors":
+            self._sensor_stream = name
             self._sensors = channels
             window = max(2, round(self.spectrum_window_s * sample_rate_hz))
             self._ring = np.zeros((window, len(channels)))
             self._ring_pos = 0
             self._ring_fill = 0
             self._since_spectrum = 0
-        elif name == "actuators":
+        elif role == "actuators":
             self._actuators = channels
         layout = (tuple(self._sensors), tuple(self._actuators))
-        if name in ("sensors", "actuators") and layout != self._layout:
+        if role and layout != self._layout:
             self._layout = layout
             self.recording.send_blueprint(
                 default_blueprint(self._sensors, self._actuators, self._grid_for_sensors()),
@@ -333,7 +337,7 @@ class RerunSink:
             stream.fill += n
             if stream.fill >= stream.batch:
                 self._send(stream)
-        if name == "sensors":
+        if name == self._sensor_stream:
             self._update_spectrum(stream, block)
 
     def event(self, t: float, kind: str, message: str = "") -> None:
@@ -437,6 +441,15 @@ class RerunSink:
         if grid is not None:
             rms = np.sqrt(np.mean(recent**2, axis=0)).reshape(grid)
             self.recording.log("/grid/rms", rr.Tensor(rms, dim_names=["row", "column"]))
+
+
+def _role(stream: str) -> str:
+    """``"sensors"`` or ``"actuators"`` for the rig's streams (``sensors``, ``sensors_2``, ...),
+    else ``""``."""
+    base, _, suffix = stream.partition("_")
+    if base in ("sensors", "actuators") and (not suffix or suffix.isdigit()):
+        return base
+    return ""
 
 
 def _port_open(port: int) -> bool:

@@ -38,6 +38,7 @@ import h5py
 import numpy as np
 
 from labrig.errors import ConfigError, LabrigError
+from labrig.modelfile import read_statespace_group, write_statespace_group
 
 SCHEMA = "labrig-run/1"
 STATUSES = ("running", "completed", "aborted", "failed")
@@ -122,64 +123,6 @@ def _decode(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
-
-
-# --- state-space groups (the model-file layout of brief_common.md) --------------------------------
-
-
-def write_statespace_group(group: h5py.Group, sys: Any, **attrs: Any) -> None:
-    """Write ``sys`` (a ``control.StateSpace``) into ``group``: datasets ``A``, ``B``, ``C``, ``D``
-    and attributes ``dt`` (0.0 for continuous), ``input_names``, ``output_names``, plus ``attrs``.
-
-    This is the model-file layout shared with ``labrig.modelfile``. Example::
-
-        with h5py.File("m.h5", "w") as f:
-            write_statespace_group(f.create_group("beam14"), control.ss(A, B, C, D, 0))
-    """
-    import control
-
-    if not isinstance(sys, control.StateSpace):
-        raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
-    if sys.dt is True:
-        raise ValueError(
-            "sys.dt is True (discrete, unspecified sample time); a run file needs the sample time "
-            "in seconds: build the model with dt=<seconds>"
-        )
-    for key in ("A", "B", "C", "D"):
-        group.create_dataset(key, data=np.asarray(getattr(sys, key), dtype=float))
-    group.attrs["dt"] = float(sys.dt or 0.0)
-    group.attrs["input_names"] = np.array(list(sys.input_labels), dtype=h5py.string_dtype())
-    group.attrs["output_names"] = np.array(list(sys.output_labels), dtype=h5py.string_dtype())
-    for key, value in attrs.items():
-        group.attrs[key] = _attr_value(value)
-
-
-def read_statespace_group(group: h5py.Group) -> Any:
-    """Read a group written by :func:`write_statespace_group` as a ``control.StateSpace``.
-
-    Example: ``sys = read_statespace_group(h5py.File("run.h5")["/results/models/beam14"])``.
-    """
-    import control
-
-    where = f"{group.file.filename}:{group.name}"
-    missing = [k for k in ("A", "B", "C", "D") if k not in group]
-    if missing or "dt" not in group.attrs:
-        raise ConfigError(where, "A, B, C, D, dt", "a state-space group (datasets A, B, C, D and "
-                          "attribute dt)", f"missing {missing or ['dt']}")
-    mats = [np.atleast_2d(np.asarray(group[k][()], dtype=float)) for k in ("A", "B", "C", "D")]
-    a, b, c, d = mats
-    if a.size == 0:
-        a = np.zeros((0, 0))
-        b = np.zeros((0, d.shape[1]))
-        c = np.zeros((d.shape[0], 0))
-    inputs = _decode(group.attrs.get("input_names", np.array([], dtype=object)))
-    outputs = _decode(group.attrs.get("output_names", np.array([], dtype=object)))
-    kwargs: dict[str, Any] = {}
-    if inputs:
-        kwargs["inputs"] = list(inputs)
-    if outputs:
-        kwargs["outputs"] = list(outputs)
-    return control.ss(a, b, c, d, float(group.attrs["dt"]), **kwargs)
 
 
 # --- the writer -----------------------------------------------------------------------------------
@@ -294,7 +237,7 @@ class RunWriter:
         t0: float = 0.0,
     ) -> None:
         """Create ``/streams/<name>/data`` (a second stream of the same name becomes
-        ``<name>.2``, ``<name>.3``, ... in the file; blocks then go to the newest one)."""
+        ``<name>_2``, ``<name>_3``, ... in the file; blocks then go to the newest one)."""
         channels = [str(c) for c in channels]
         units = [str(u) for u in units]
         if not name or "/" in name:
@@ -316,7 +259,7 @@ class RunWriter:
             k = 1
             while key in self._file["streams"]:
                 k += 1
-                key = f"{name}.{k}"
+                key = f"{name}_{k}"
             width = len(channels)
             rows = int(2 ** round(math.log2(max(1.0, _CHUNK_TARGET_BYTES / (8 * width)))))
             rows = max(256, min(rows, 65536))
@@ -521,7 +464,7 @@ class RunWriter:
             if name in parent:
                 del parent[name]
             group = parent.create_group(name)
-            _modelfile_writer()(group, sys, **attrs)
+            write_statespace_group(group, sys, **attrs)
             self._flush_locked()
         return f"{self.path}:/results/{kind}/{name}"
 
@@ -562,23 +505,6 @@ class RunWriter:
 def _check_result_name(name: str) -> None:
     if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
         raise ValueError(f"name must be a non-empty result name without '/', got {name!r}")
-
-
-def _modelfile_writer() -> Any:
-    """``labrig.modelfile``'s group writer when that module provides one, else the layout here."""
-    try:
-        from labrig import modelfile
-    except ImportError:
-        return write_statespace_group
-    return getattr(modelfile, "write_statespace_group", write_statespace_group)
-
-
-def _modelfile_reader() -> Any:
-    try:
-        from labrig import modelfile
-    except ImportError:
-        return read_statespace_group
-    return getattr(modelfile, "read_statespace_group", read_statespace_group)
 
 
 # --- the reader -----------------------------------------------------------------------------------
@@ -817,9 +743,8 @@ class RunFile:
     @property
     def results(self) -> Results:
         group = self.h5["results"]
-        read = _modelfile_reader()
-        models = {k: read(g) for k, g in group["models"].items()}
-        controllers = {k: read(g) for k, g in group["controllers"].items()}
+        models = {k: read_statespace_group(g) for k, g in group["models"].items()}
+        controllers = {k: read_statespace_group(g) for k, g in group["controllers"].items()}
         metrics = {}
         for name, dataset in group["metrics"].items():
             value = dataset[()]

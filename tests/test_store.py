@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from labrig.errors import ConfigError, LabrigError
+from labrig.modelfile import load_statespace
 from labrig.store import SCHEMA, RunWriter, open_run
 
 
@@ -116,14 +117,12 @@ def test_layout_is_plain_hdf5_with_gzip_shuffle_chunks(tmp_path: Path) -> None:
 
 
 def test_modelfile_reads_models_from_a_run_file(tmp_path: Path) -> None:
-    modelfile = pytest.importorskip(
-        "labrig.modelfile", reason="labrig.modelfile (issue 2) is not in this checkout")
     path = tmp_path / "run.h5"
     plant = control.ss([[-2.0, 0.0], [0.0, -3.0]], [[1.0], [1.0]], [[1.0, 1.0]], [[0.0]], 0.001,
                        inputs=["act1"], outputs=["sensor"])
     with RunWriter(path, {"run_id": "m"}) as w:
         ref = w.save_model("beam2", plant)
-    back = modelfile.load_statespace(ref)
+    back = load_statespace(ref)
     np.testing.assert_array_equal(back.A, plant.A)
     assert back.dt == 0.001 and back.input_labels == ["act1"]
 
@@ -152,9 +151,9 @@ def test_reopened_stream_name_becomes_a_new_segment(tmp_path: Path) -> None:
         w.open_stream("sensors", ["sensor"], ["V"], 200.0, t0=5.0)
         w.write_block("sensors", np.full((4, 1), 2.0))
     with open_run(path) as run:
-        assert set(run.streams) == {"sensors", "sensors.2"}
+        assert set(run.streams) == {"sensors", "sensors_2"}
         assert run.streams["sensors"].n_samples == 10
-        seg = run.streams["sensors.2"]
+        seg = run.streams["sensors_2"]
         assert seg.sample_rate_hz == 200.0 and seg.t0 == 5.0
         np.testing.assert_array_equal(seg.data, np.full((4, 1), 2.0))
 
@@ -193,7 +192,7 @@ def test_bad_input_errors_name_the_argument(tmp_path: Path) -> None:
             w.open_stream("r", ["a"], ["V"], 0.0)
         with pytest.raises(TypeError, match="control.StateSpace"):
             w.save_model("m", np.eye(2))
-        with pytest.raises(ValueError, match="dt=<seconds>"):
+        with pytest.raises(ValueError, match="dt=True"):
             w.save_model("m", control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], True))
         with pytest.raises(ValueError, match="result name"):
             w.metric("a/b", 1.0, "V")
