@@ -17,8 +17,10 @@ import control
 import h5py
 import numpy as np
 import pytest
+from test_live import read_rrd, scalars
 
 from labrig.experiment import Experiment, new_run_id
+from labrig.rig import Rig
 from labrig.store import open_run
 
 CALIBRATION = """# bench rig for the tests
@@ -217,21 +219,70 @@ def test_bad_arguments(tmp_path: Path) -> None:
     assert a != b and len(a) == len("20261212T050102Z-3fa9c1") and a[8] == "T"
 
 
-CHILD = BENCH_RIG + textwrap.dedent(
+CALIBRATIONS = Path(__file__).resolve().parents[1] / "calibrations"
+
+
+def excitation(rig: Rig, duration_s: float, amplitude_v: float = 20.0) -> dict:
+    n = int(round(duration_s * rig.sample_rate_hz))
+    t = np.arange(n) / rig.sample_rate_hz
+    return {"act2": amplitude_v * np.sin(2 * np.pi * 80.0 * t)}
+
+
+def test_real_simulated_beam_is_recorded_in_the_run_file_and_the_recording(
+        tmp_path: Path) -> None:
+    with Rig.open("beam", backend="sim") as rig:
+        rig.time_s = 12.0
+        with Experiment("beam-sim", rig=rig, out=tmp_path, params={"f_hz": 80.0}) as run:
+            assert rig.time_s == 0.0
+            first = rig.acquire(0.3, excitation=excitation(rig, 0.3))
+            run.event("controller_on", "halfway")
+            second = rig.acquire(0.2, excitation=excitation(rig, 0.2, 5.0))
+        assert rig.sinks == []
+        np.testing.assert_array_equal(rig.daq.power_stage.output_v, 0.0)
+        assert not rig.daq.power_stage.enabled.any()
+    calibration = CALIBRATIONS / "beam.toml"
+    with open_run(run.path) as back:
+        meta = back.metadata
+        assert meta["rig"] == rig.name and meta["calibration"] == calibration.read_text()
+        assert meta["calibration_sha256"] == hashlib.sha256(
+            calibration.read_bytes()).hexdigest()
+        for name, acq in (("sensors", first), ("sensors_2", second)):
+            stream = back.streams[name]
+            assert stream.channels == list(rig.sensors) and stream.t0 == acq.t0_s
+            np.testing.assert_array_equal(stream.data, acq.sensors)
+        np.testing.assert_array_equal(back.streams["actuators_2"].data, second.actuators)
+        assert back.streams["sensors_2"].t0 == pytest.approx(0.3)
+        events = [(e.kind, e.t) for e in back.events]
+        assert ("controller_on", pytest.approx(0.3)) in events
+        assert events[-1][0] == "safe_stop"
+    data = read_rrd(run.rrd_path)
+    _, y = scalars(data["/rig/sensor"])
+    np.testing.assert_array_equal(y, np.concatenate([first.sensor("sensor"),
+                                                     second.sensor("sensor")]))
+    _, u = scalars(data["/rig/act2"])
+    np.testing.assert_array_equal(u, np.concatenate([first.actuator("act2"),
+                                                     second.actuator("act2")]))
+
+
+CHILD = textwrap.dedent(
     """
-    import json, sys, time
+    import json, sys
+    import numpy as np
     from labrig.experiment import Experiment
-    rig = BenchRig(sys.argv[2])
+    from labrig.rig import Rig
+    rig = Rig.open("beam", backend="sim")
+    n = int(round(0.2 * rig.sample_rate_hz))
+    drive = {"act2": 20.0 * np.sin(2 * np.pi * 80.0 * np.arange(n) / rig.sample_rate_hz)}
     try:
         with Experiment("interrupted", rig=rig, out=sys.argv[1]) as run:
-            rig.start()
             print(run.path, flush=True)
             while True:
-                rig.step(50)
-                time.sleep(0.005)
+                rig.acquire(0.2, excitation=drive, paced=True)
     except KeyboardInterrupt as exc:
-        print(json.dumps({"outputs": rig.outputs_v.tolist(), "enabled": rig.amplifier_enabled,
+        stage = rig.daq.power_stage
+        print(json.dumps({"outputs": stage.output_v.tolist(), "enabled": stage.enabled.tolist(),
                           "sinks": len(rig.sinks), "exc": type(exc).__name__}), flush=True)
+        rig.close()
         sys.exit(130)
     """
 )
@@ -240,32 +291,32 @@ CHILD = BENCH_RIG + textwrap.dedent(
 @pytest.mark.parametrize(("signum", "error"), [(signal.SIGINT, "KeyboardInterrupt"),
                                                (signal.SIGTERM, "SIGTERM")])
 def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complete(
-        tmp_path: Path, calibration: Path, signum: int, error: str) -> None:
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path), str(calibration)],
+        tmp_path: Path, signum: int, error: str) -> None:
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)],
                              stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     path = Path(child.stdout.readline().strip())
     assert path.name == "run.h5"
-    deadline_blocks = 0
-    while deadline_blocks < 100:
+    for _ in range(200):
         with open_run(path) as live:
-            if live.streams["sensors"].n_samples > 0:
+            if live.streams and live.streams["sensors"].n_samples > 0:
                 break
-        deadline_blocks += 1
         time.sleep(0.05)
     child.send_signal(signum)
     out, _ = child.communicate(timeout=30)
     assert child.returncode == 130
     state = json.loads(out.strip().splitlines()[-1])
-    assert state == {"outputs": [0.0, 0.0], "enabled": False, "sinks": 0,
+    assert state == {"outputs": [0.0, 0.0], "enabled": [False, False], "sinks": 0,
                      "exc": "RunTerminated" if signum == signal.SIGTERM else "KeyboardInterrupt"}
     with h5py.File(path, "r") as f:
         assert f.attrs["status"] == "aborted" and f.attrs["error"] == error
         assert f.attrs["end_time"]
-        n = f["streams/sensors/data"].shape[0]
-        assert n > 0
-        np.testing.assert_array_equal(f["streams/sensors/data"][:, 0],
-                                      np.sin(2 * np.pi * 80.0 * np.arange(n) / 1000.0))
+        assert f["streams/sensors/data"].shape[0] > 0
+        actuators = f["streams/actuators/data"]
+        fs = actuators.attrs["sample_rate_hz"]
+        k = np.arange(actuators.shape[0]) % int(round(0.2 * fs))
+        np.testing.assert_array_equal(actuators[:, 1], 20.0 * np.sin(2 * np.pi * 80.0 * k / fs))
+        np.testing.assert_array_equal(actuators[:, 0], 0.0)
         assert f["events"][-1]["kind"].decode() == "safe_stop"
     with open_run(path) as back:
         assert back.effective_status == "aborted"
