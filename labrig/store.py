@@ -203,7 +203,7 @@ class RunWriter:
                 f"metadata['status'] must be one of {STATUSES}, got {base['status']!r}")
         for key, value in base.items():
             root[key] = _attr_value(value)
-        self._file.create_group("streams")
+        self._file.create_group("streams", track_order=True)
         results = self._file.create_group("results")
         for sub in ("models", "controllers", "metrics", "arrays"):
             results.create_group(sub)
@@ -541,25 +541,26 @@ class Stream:
     def __init__(self, run: RunFile, name: str) -> None:
         self._run = run
         self.name = name
-        attrs = self._dataset.attrs
+        attrs = self.dataset.attrs
         self.channels: list[str] = _decode(attrs["channels"])
         self.units: list[str] = _decode(attrs["units"])
         self.sample_rate_hz = float(attrs["sample_rate_hz"])
         self.t0 = float(attrs["t0"])
 
     @property
-    def _dataset(self) -> h5py.Dataset:
-        dataset = self._run._file["streams"][self.name]["data"]
+    def dataset(self) -> h5py.Dataset:
+        """The ``h5py.Dataset`` (refreshed), for reading slices of a long stream lazily."""
+        dataset = self._run.h5["streams"][self.name]["data"]
         dataset.refresh()
         return dataset
 
     @property
     def n_samples(self) -> int:
-        return int(self._dataset.shape[0])
+        return int(self.dataset.shape[0])
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self._dataset.shape)
+        return tuple(self.dataset.shape)
 
     @property
     def duration_s(self) -> float:
@@ -568,7 +569,7 @@ class Stream:
     @property
     def data(self) -> np.ndarray:
         """Every sample, shape ``(samples, channels)``."""
-        return self._dataset[()]
+        return self.dataset[()]
 
     @property
     def time(self) -> np.ndarray:
@@ -578,7 +579,7 @@ class Stream:
     def read(self, start_s: float | None = None, stop_s: float | None = None
              ) -> tuple[np.ndarray, np.ndarray]:
         """Samples with ``start_s <= t < stop_s``: ``(time (n,), data (n, channels))``."""
-        dataset = self._dataset
+        dataset = self.dataset
         n = dataset.shape[0]
         first = 0 if start_s is None else math.ceil((start_s - self.t0) * self.sample_rate_hz)
         last = n if stop_s is None else math.ceil((stop_s - self.t0) * self.sample_rate_hz)
@@ -592,7 +593,7 @@ class Stream:
         except ValueError:
             raise KeyError(f"stream {self.name!r} has no channel {channel!r}; "
                            f"channels: {self.channels}") from None
-        return self._dataset[:, k]
+        return self.dataset[:, k]
 
     def __repr__(self) -> str:
         return (f"Stream({self.name!r}, {self.n_samples} x {len(self.channels)}, "

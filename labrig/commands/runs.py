@@ -1,0 +1,81 @@
+"""``labrig runs [FOLDER]``: list runs (id, experiment, status, duration, headline metric)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from labrig.errors import LabrigError
+from labrig.store import iter_run_files, open_run
+
+DEFAULT_FOLDER = "runs"
+
+
+def format_duration(seconds: float) -> str:
+    """``12.3 s``, ``4 min 05 s``, ``2 h 03 min``. Example: ``format_duration(245.0)``."""
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes, secs = divmod(int(round(seconds)), 60)
+    if minutes < 60:
+        return f"{minutes} min {secs:02d} s"
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours} h {minutes:02d} min"
+
+
+def run_rows(folder: str | Path) -> list[dict[str, str]]:
+    """One row per run file in ``folder``: id, experiment, status, duration, headline, path.
+    A file that cannot be read is listed with status ``unreadable`` and the reason."""
+    rows = []
+    for path in iter_run_files(folder):
+        try:
+            with open_run(path) as run:
+                headline = run.headline
+                rows.append({
+                    "id": run.run_id or path.parent.name,
+                    "experiment": run.experiment,
+                    "status": run.effective_status,
+                    "duration": format_duration(run.duration_s),
+                    "headline": f"{headline[0]} = {headline[1]}" if headline else "",
+                    "path": str(path),
+                })
+        except (LabrigError, OSError, KeyError) as exc:
+            rows.append({"id": path.parent.name if path.name == "run.h5" else path.stem,
+                         "experiment": "", "status": "unreadable", "duration": "",
+                         "headline": str(exc), "path": str(path)})
+    rows.sort(key=lambda r: r["id"])
+    return rows
+
+
+def table(rows: list[dict[str, str]], columns: list[tuple[str, str]]) -> str:
+    """Rows as an aligned text table with the given ``(key, title)`` columns."""
+    widths = [max([len(title)] + [len(r[key]) for r in rows]) for key, title in columns]
+    lines = ["  ".join(t.upper().ljust(w) for (_, t), w in zip(columns, widths, strict=True))]
+    for row in rows:
+        lines.append("  ".join(row[k].ljust(w) for (k, _), w in zip(columns, widths,
+                                                                     strict=True)))
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    folder = Path(args.folder)
+    if not folder.is_dir():
+        raise LabrigError(f"{folder}: no such folder of runs")
+    rows = run_rows(folder)
+    if not rows:
+        print(f"no runs in {folder}")
+        return 0
+    columns = [("id", "id"), ("experiment", "experiment"), ("status", "status"),
+               ("duration", "duration"), ("headline", "headline")]
+    print(table(rows, columns))
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "runs", help="list the runs in a folder",
+        description="List the run files in FOLDER (default: runs): run id, experiment, status "
+                    "(running, completed, aborted, failed; 'interrupted' when the writer of a "
+                    "running run is gone), duration and headline metric.")
+    parser.add_argument("folder", nargs="?", default=DEFAULT_FOLDER,
+                        help="folder of runs (default: %(default)s)")
+    parser.set_defaults(func=main)

@@ -1,0 +1,174 @@
+"""``labrig show RUN``: one run's metadata, streams (shapes and per-channel summary), events and
+results. RUN is a run file, a run folder, or a run id (or its unique prefix) in the folder of runs.
+Works on a live run (the file is opened in SWMR read mode)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labrig.commands.runs import DEFAULT_FOLDER, format_duration, table
+from labrig.errors import LabrigError
+from labrig.store import RunFile, Stream, iter_run_files, open_run
+
+SUMMARY_ROWS = 1 << 20
+
+
+def resolve_run(run: str, folder: str | Path = DEFAULT_FOLDER) -> Path:
+    """The run file named by ``run``: a file, a run folder, or a run id (or a unique prefix of
+    one) in ``folder``. Example: ``resolve_run("20261212T0501")``."""
+    path = Path(run)
+    if path.is_file():
+        return path
+    if path.is_dir() and (path / "run.h5").is_file():
+        return path / "run.h5"
+    base = Path(folder)
+    if not base.is_dir():
+        raise LabrigError(f"{run}: no such run file, and no folder of runs {base} to look in")
+    candidates = [p for p in iter_run_files(base)
+                  if (p.parent.name if p.name == "run.h5" else p.stem).startswith(run)]
+    exact = [p for p in candidates if (p.parent.name if p.name == "run.h5" else p.stem) == run]
+    if exact:
+        return exact[0]
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        raise LabrigError(f"{run}: no such run file or run id in {base}")
+    names = ", ".join(p.parent.name if p.name == "run.h5" else p.stem for p in candidates[:5])
+    raise LabrigError(f"{run}: ambiguous run id in {base} (matches {names}"
+                      f"{', ...' if len(candidates) > 5 else ''})")
+
+
+def stream_summary(stream: Stream) -> list[dict[str, str]]:
+    """Per channel: unit, mean, RMS, min, max, computed over the whole stream in slices."""
+    n, k = stream.shape
+    total = np.zeros(k)
+    squares = np.zeros(k)
+    low = np.full(k, np.inf)
+    high = np.full(k, -np.inf)
+    dataset = stream.dataset
+    for start in range(0, n, SUMMARY_ROWS):
+        part = dataset[start : start + SUMMARY_ROWS]
+        total += part.sum(axis=0)
+        squares += np.square(part).sum(axis=0)
+        low = np.minimum(low, part.min(axis=0))
+        high = np.maximum(high, part.max(axis=0))
+    rows = []
+    for j, (channel, unit) in enumerate(zip(stream.channels, stream.units, strict=True)):
+        if n == 0:
+            values = ["", "", "", ""]
+        else:
+            values = [f"{total[j] / n:.4g}", f"{np.sqrt(squares[j] / n):.4g}",
+                      f"{low[j]:.4g}", f"{high[j]:.4g}"]
+        rows.append(dict(zip(["channel", "unit", "mean", "rms", "min", "max"],
+                             [channel, unit, *values], strict=True)))
+    return rows
+
+
+def _model_line(name: str, sys: Any) -> str:
+    kind = "continuous" if not sys.dt else f"discrete, dt = {sys.dt:g} s"
+    return (f"{name}: {sys.nstates} states, inputs ({', '.join(sys.input_labels)}), "
+            f"outputs ({', '.join(sys.output_labels)}), {kind}")
+
+
+def describe(run: RunFile, max_events: int = 50) -> str:
+    """The text ``labrig show`` prints for ``run``."""
+    meta = run.metadata
+    lines = [f"run {run.run_id}  ({run.path})"]
+
+    def field(label: str, value: Any) -> None:
+        if value not in ("", None, [], {}):
+            lines.append(f"  {label:<12} {value}")
+
+    status = run.effective_status
+    if status == "running":
+        status += f" (writer pid {meta.get('pid')} on {meta.get('host')})"
+    elif status == "interrupted":
+        status += " (recorded as running; its writer is gone: data up to the last flush)"
+    field("experiment", run.experiment)
+    field("status", status)
+    field("error", meta.get("error"))
+    field("start", meta.get("start_time"))
+    field("end", meta.get("end_time"))
+    field("duration", format_duration(run.duration_s))
+    if meta.get("rig"):
+        field("rig", meta["rig"])
+        field("calibration", f"{meta.get('calibration_path')} (sha256 "
+                             f"{str(meta.get('calibration_sha256'))[:12]})")
+    if meta.get("script_path"):
+        field("script", f"{meta['script_path']} (sha256 {str(meta.get('script_sha256'))[:12]})")
+    if meta.get("git_commit"):
+        dirty = {"yes": ", with uncommitted changes", "no": ""}.get(meta.get("git_dirty"), "")
+        field("git", f"{meta['git_commit'][:12]}{dirty}")
+    versions = [f"{key[len('version_'):].replace('_', '-')} {value}"
+                for key, value in meta.items() if key.startswith("version_") and value]
+    field("versions", ", ".join(versions))
+    field("seeds", ", ".join(f"{k}={v}" for k, v in (meta.get("seeds") or {}).items()))
+    field("command", meta.get("command_line"))
+    params = meta.get("parameters") or {}
+    if params:
+        lines.append("  parameters")
+        for key, value in params.items():
+            lines.append(f"    {key} = {json.dumps(value)}")
+
+    streams = run.streams
+    lines.append(f"streams ({len(streams)})")
+    for name, stream in streams.items():
+        n, k = stream.shape
+        lines.append(f"  {name}: {n} samples x {k} channels, {stream.sample_rate_hz:g} Hz, "
+                     f"t0 = {stream.t0:g} s, {format_duration(stream.duration_s)}")
+        summary = stream_summary(stream)
+        columns = [(c, c) for c in ("channel", "unit", "mean", "rms", "min", "max")]
+        lines.extend("    " + line for line in table(summary, columns).splitlines())
+
+    events = run.events
+    lines.append(f"events ({len(events)})")
+    shown = events if len(events) <= max_events else events[-max_events:]
+    if len(shown) < len(events):
+        lines.append(f"  ... {len(events) - len(shown)} earlier events not shown")
+    for event in shown:
+        text = f"  {event.t:10.4f} s  {event.kind}"
+        lines.append(f"{text}  {event.message}" if event.message else text)
+
+    results = run.results
+    headline = meta.get("headline")
+    lines.append("results")
+    for name, sys in results.models.items():
+        lines.append(f"  model       {_model_line(name, sys)}")
+    for name, sys in results.controllers.items():
+        lines.append(f"  controller  {_model_line(name, sys)}")
+    for name, metric in results.metrics.items():
+        mark = "  (headline)" if name == headline else ""
+        lines.append(f"  metric      {name} = {metric}{mark}")
+    for name, array in results.arrays.items():
+        lines.append(f"  array       {name}: shape {array.shape}, {array.dtype}")
+    if not (results.models or results.controllers or results.metrics or results.arrays):
+        lines.append("  (none)")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    path = resolve_run(args.run, args.folder)
+    with open_run(path) as run:
+        print(describe(run, max_events=args.events))
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "show", help="print one run's metadata, streams, events and results",
+        description="Print a run's metadata, its streams (shape, rate and a per-channel "
+                    "mean/RMS/min/max), its events and its results (models, controllers, "
+                    "metrics, arrays). RUN is a run file, a run folder, or a run id (or its "
+                    "unique prefix) in the folder of runs. A live run can be shown while it "
+                    "is being written.")
+    parser.add_argument("run", help="run file, run folder or run id")
+    parser.add_argument("--folder", default=DEFAULT_FOLDER,
+                        help="folder of runs to look the id up in (default: %(default)s)")
+    parser.add_argument("--events", type=int, default=50, metavar="N",
+                        help="show at most the last N events (default: %(default)s)")
+    parser.set_defaults(func=main)
