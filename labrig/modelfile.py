@@ -35,6 +35,28 @@ def split_reference(path_or_ref: str | os.PathLike) -> tuple[Path, str]:
     return Path(text), "/"
 
 
+def write_statespace_group(group: h5py.Group, sys: control.StateSpace, **attrs: object) -> None:
+    """Write ``sys`` into an open HDF5 ``group`` (datasets ``A, B, C, D`` replaced if present).
+
+    Example: ``write_statespace_group(h5file.require_group("/results/models/beam14"), sys)``.
+    """
+    if not isinstance(sys, control.StateSpace):
+        raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
+    if sys.dt is True:
+        raise ValueError("sys has an unspecified sample time (dt=True); give it a number of seconds")
+    for name, value in zip("ABCD", (sys.A, sys.B, sys.C, sys.D), strict=True):
+        if name in group:
+            del group[name]
+        group.create_dataset(name, data=np.asarray(value, dtype=float))
+    group.attrs["dt"] = float(sys.dt or 0.0)
+    group.attrs["input_names"] = np.array(sys.input_labels, dtype=_STR)
+    group.attrs["output_names"] = np.array(sys.output_labels, dtype=_STR)
+    for key, value in attrs.items():
+        is_names = isinstance(value, list | tuple) and value and all(
+            isinstance(v, str) for v in value)
+        group.attrs[key] = np.array(value, dtype=_STR) if is_names else value
+
+
 def save_statespace(path: str | os.PathLike, sys: control.StateSpace, group: str = "/",
                     **attrs: object) -> None:
     """Write ``sys`` into ``group`` of the HDF5 file ``path`` (created or appended to; an existing
@@ -50,22 +72,8 @@ def save_statespace(path: str | os.PathLike, sys: control.StateSpace, group: str
     """
     if not isinstance(sys, control.StateSpace):
         raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
-    dt = sys.dt
-    if dt is True:
-        raise ValueError("sys has an unspecified sample time (dt=True); give it a number of seconds")
-    dt = 0.0 if not dt else float(dt)
     with h5py.File(path, "a") as f:
-        g = f.require_group(group)
-        for name, value in zip("ABCD", (sys.A, sys.B, sys.C, sys.D), strict=True):
-            if name in g:
-                del g[name]
-            g.create_dataset(name, data=np.asarray(value, dtype=float))
-        g.attrs["dt"] = dt
-        g.attrs["input_names"] = np.array(sys.input_labels, dtype=_STR)
-        g.attrs["output_names"] = np.array(sys.output_labels, dtype=_STR)
-        for key, value in attrs.items():
-            g.attrs[key] = np.array(value, dtype=_STR) if isinstance(value, list | tuple) \
-                and value and all(isinstance(v, str) for v in value) else value
+        write_statespace_group(f.require_group(group), sys, **attrs)
 
 
 def _names(g: h5py.Group, key: str, count: int, where: str) -> list[str]:
@@ -77,11 +85,35 @@ def _names(g: h5py.Group, key: str, count: int, where: str) -> list[str]:
     return names
 
 
-def load_statespace(path_or_ref: str | os.PathLike) -> control.StateSpace:
-    """Read a model written by :func:`save_statespace` (or a run file's ``/results/models/x``).
+def read_statespace_group(g: h5py.Group) -> control.StateSpace:
+    """Read a model group of an open HDF5 file; a ConfigError names the file and the dataset or
+    attribute that is missing or inconsistent.
 
-    A ConfigError names the file and the group or dataset when something is missing or
-    inconsistent. Example: see :func:`save_statespace`.
+    Example: ``sys = read_statespace_group(h5py.File("run.h5")["/results/models/beam14"])``.
+    """
+    where = g.file.filename
+    mats = {}
+    for name in "ABCD":
+        if name not in g or not isinstance(g[name], h5py.Dataset):
+            raise ConfigError(where, f"{g.name}/{name}", "a dataset (matrix)")
+        mats[name] = np.atleast_2d(np.asarray(g[name][()], dtype=float))
+    a, b, c, d = (mats[k] for k in "ABCD")
+    if a.size == 0:
+        a, b, c = np.zeros((0, 0)), np.zeros((0, d.shape[1])), np.zeros((d.shape[0], 0))
+    n = a.shape[0]
+    if a.shape != (n, n) or b.shape[0] != n or c.shape[1] != n \
+            or d.shape != (c.shape[0], b.shape[1]):
+        raise ConfigError(where, g.name, "consistent shapes A (n, n), B (n, m), C (p, n), "
+                          "D (p, m)", {k: v.shape for k, v in mats.items()})
+    dt = float(g.attrs.get("dt", 0.0))
+    inputs = _names(g, "input_names", b.shape[1], where)
+    outputs = _names(g, "output_names", c.shape[0], where)
+    return control.ss(a, b, c, d, dt, inputs=inputs, outputs=outputs)
+
+
+def load_statespace(path_or_ref: str | os.PathLike) -> control.StateSpace:
+    """Read a model written by :func:`save_statespace` (or a run file's ``/results/models/x``)
+    from a path or a ``"file.h5:/group"`` reference. Example: see :func:`save_statespace`.
     """
     path, group = split_reference(path_or_ref)
     where = str(path)
@@ -94,19 +126,4 @@ def load_statespace(path_or_ref: str | os.PathLike) -> control.StateSpace:
     with f:
         if group not in f or not isinstance(f[group], h5py.Group):
             raise ConfigError(where, "group", "a group holding datasets A, B, C, D", group)
-        g = f[group]
-        mats = {}
-        for name in "ABCD":
-            if name not in g or not isinstance(g[name], h5py.Dataset):
-                raise ConfigError(where, f"{g.name}/{name}", "a dataset (matrix)")
-            mats[name] = np.atleast_2d(np.asarray(g[name][()], dtype=float))
-        a, b, c, d = (mats[k] for k in "ABCD")
-        n = a.shape[0]
-        if a.shape != (n, n) or b.shape[0] != n or c.shape[1] != n \
-                or d.shape != (c.shape[0], b.shape[1]):
-            raise ConfigError(where, g.name, "consistent shapes A (n, n), B (n, m), C (p, n), "
-                              "D (p, m)", {k: v.shape for k, v in mats.items()})
-        dt = float(g.attrs.get("dt", 0.0))
-        inputs = _names(g, "input_names", b.shape[1], where)
-        outputs = _names(g, "output_names", c.shape[0], where)
-    return control.ss(a, b, c, d, dt, inputs=inputs, outputs=outputs)
+        return read_statespace_group(f[group])

@@ -235,6 +235,16 @@ class Rig:
         amp.set_limits(self.limits_v)
         amp.disable()
 
+    @property
+    def calibration_path(self) -> str:
+        """The calibration file's path (recorded in run files)."""
+        return str(self.calibration.path)
+
+    @property
+    def calibration_text(self) -> str:
+        """The calibration file verbatim."""
+        return self.calibration.text
+
     # -- model ---------------------------------------------------------------------------------
     @property
     def measured_plant(self) -> control.StateSpace | None:
@@ -309,13 +319,13 @@ class Rig:
             self._trip("amplifier_fault", f"amplifier fault ({'; '.join(bad)})", t)
 
     def _trip(self, kind: str, message: str, t: float | None) -> None:
-        self.stop_outputs()
+        self.safe_stop()
         self.event(kind, message + "; outputs zeroed, amplifier disabled", t)
         raise SafetyError(f"rig {self.name!r}: {message} at t = {self.time_s if t is None else t:.4f}"
                           " s; the run was stopped with the outputs at zero and the amplifier "
                           "disabled")
 
-    def stop_outputs(self) -> None:
+    def safe_stop(self) -> None:
         """Drive every output to 0 V, stop the clock and disable the amplifiers (idempotent)."""
         errors = []
         for action in (self.daq.stop, self.amplifier.disable):
@@ -332,7 +342,7 @@ class Rig:
               paced: bool = False, samples_per_channel: int | None = None) -> tuple[Any, Any]:
         """Configure the DAQ for ``mode`` with every channel, enable the amplifier, start the
         clock. Returns the driver's ``(reader, writer)`` (DAQ volts, in the rig's column order).
-        Callers end with :meth:`stop_outputs`; :meth:`acquire` and ``labrig.loop`` do both."""
+        Callers end with :meth:`safe_stop`; :meth:`acquire` and ``labrig.loop`` do both."""
         if self._closed:
             raise LabrigError(f"rig {self.name!r} is closed")
         rate = float(sample_rate_hz or self.sample_rate_hz)
@@ -342,12 +352,12 @@ class Rig:
             self.amplifier.enable()
             status = self.amplifier.status()
             if not status.ok:
-                self.stop_outputs()
+                self.safe_stop()
                 self._trip("amplifier_fault", f"amplifier reports {status.faults} at enable", None)
             reader.clear_over_range()
             self.daq.start()
         except DriverError as exc:
-            self.stop_outputs()
+            self.safe_stop()
             raise LabrigError(f"rig {self.name!r}: {exc}") from exc
         self._running = True
         return reader, writer
@@ -435,7 +445,7 @@ class Rig:
             late = int(self.daq.late_samples)
         finally:
             self.time_s = t0 + done / rate
-            self.stop_outputs()
+            self.safe_stop()
         if late:
             self.event("late_samples", f"{late} samples were read late", self.time_s)
         return Acquisition(rate, t0, sensors, commands, self.sensors, self.actuators,
@@ -450,7 +460,7 @@ class Rig:
             return
         self._closed = True
         try:
-            self.stop_outputs()
+            self.safe_stop()
         finally:
             for part in (self.amplifier, self.daq):
                 part.close()

@@ -34,6 +34,7 @@ from drivers.sim.plant import DiscretePlant, zoh_discretise
 from drivers.sim.power import PowerStage
 
 NOISE_CHUNK_SAMPLES = 4096
+SCALAR_CHANNELS = 8
 _SLEEP_MARGIN_S = 1.5e-3
 
 
@@ -59,6 +60,10 @@ class Converter:
         self.max_code = float(2**bits - 1)
         self._code = np.zeros(len(self.low))
         self.sample = np.zeros(len(self.low))
+        # Few channels: plain float arithmetic beats a chain of numpy calls on tiny arrays.
+        self._scalar = len(self.low) <= SCALAR_CHANNELS
+        self._terms = list(zip(self.inv_lsb.tolist(), self.offset.tolist(), self.lsb_v.tolist(),
+                               self.low.tolist(), strict=True))
 
     def convert(self, values_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Quantise a block ``(N, channels)``; returns the volts and per-channel over-range flags."""
@@ -70,6 +75,20 @@ class Converter:
     def convert_sample(self, values_v: np.ndarray, out: np.ndarray | None = None) -> bool:
         """Quantise one sample into ``out`` (default :attr:`sample`); returns whether any channel
         saturated."""
+        out = self.sample if out is None else out
+        if self._scalar:
+            top = self.max_code
+            result = []
+            saturated = False
+            for v, (inv, off, lsb, low) in zip(values_v.tolist(), self._terms, strict=True):
+                code = round(v * inv + off)
+                if code < 0:
+                    code, saturated = 0, True
+                elif code > top:
+                    code, saturated = top, True
+                result.append(code * lsb + low)
+            out[:] = result
+            return saturated
         code = self._code
         np.multiply(values_v, self.inv_lsb, out=code)
         code += self.offset
@@ -78,7 +97,6 @@ class Converter:
         saturated = min(codes) < 0.0 or max(codes) > self.max_code
         if saturated:
             np.clip(code, 0.0, self.max_code, out=code)
-        out = self.sample if out is None else out
         np.multiply(code, self.lsb_v, out=out)
         out += self.low
         return saturated
@@ -137,12 +155,17 @@ def _plant_matrices(plant: Any) -> tuple[np.ndarray, ...]:
     else:
         a, b, c, d, dt = plant.A, plant.B, plant.C, plant.D, plant.dt
     dt = 0.0 if dt is None or dt is False else (1.0 if dt is True else float(dt))
-    a = np.atleast_2d(np.asarray(a, dtype=float))
-    n = a.shape[0]
-    b = np.asarray(b, dtype=float).reshape(n, -1)
-    c = np.asarray(c, dtype=float).reshape(-1, n)
-    d = np.asarray(d, dtype=float).reshape(c.shape[0], b.shape[1])
-    return a, b, c, d, dt
+    return (*_shaped(a, b, c, d), dt)
+
+
+def _shaped(a: Any, b: Any, c: Any, d: Any) -> tuple[np.ndarray, ...]:
+    """Matrices as float arrays of consistent shapes, also for a plant without states."""
+    d = np.atleast_2d(np.asarray(d, dtype=float))
+    p, m = d.shape
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0] if a.size else 0
+    return (a.reshape(n, n), np.asarray(b, dtype=float).reshape(n, m),
+            np.asarray(c, dtype=float).reshape(p, n), d)
 
 
 class SimDaq(Daq):
@@ -205,6 +228,9 @@ class SimDaq(Daq):
         self._reader: SimAnalogInput | None = None
         self._writer: SimAnalogOutput | None = None
         self._t0 = 0.0
+        self._paced = False
+        self._dt_s = 0.0
+        self._stage_out = np.zeros(len(self.ao_channels))
         self._u = np.zeros(self._b.shape[1])
         self._y = np.zeros(len(self.ai_channels))
 
@@ -212,7 +238,9 @@ class SimDaq(Daq):
     def _discrete_plant(self, rate_hz: float) -> DiscretePlant:
         if rate_hz in self._plants:
             return self._plants[rate_hz]
-        if self._dt == 0.0:
+        if self._a.shape[0] == 0:
+            ad, bd = self._a, self._b
+        elif self._dt == 0.0:
             ad, bd = zoh_discretise(self._a, self._b, 1.0 / rate_hz)
         else:
             if abs(self._dt * rate_hz - 1.0) > 1e-9:
@@ -246,6 +274,9 @@ class SimDaq(Daq):
         self.plant = self._discrete_plant(timing.sample_rate_hz)
         self.power_stage.set_sample_rate(timing.sample_rate_hz)
         self.timing = timing
+        self._paced = timing.paced
+        self._dt_s = 1.0 / timing.sample_rate_hz
+        self._stage_out = self.plant.input_buffer[:len(self.ao_channels)]
         self._reader = SimAnalogInput(self, inputs, timing)
         self._writer = SimAnalogOutput(self, outputs, timing)
         span = np.zeros(len(self.ao_channels))
@@ -294,19 +325,14 @@ class SimDaq(Daq):
 
     def _tick_sample(self) -> np.ndarray:
         """One tick in single-point mode: latch the DAC, step the plant, sample the ADC."""
-        timing = self.timing
         if not self.running:
             raise DriverError("read_sample() while the simulated DAQ is stopped")
-        if timing.paced:
-            dt = 1.0 / timing.sample_rate_hz
-            now = self._wait_until(self._t0 + self.sample_index * dt)
-            if now > self._t0 + (self.sample_index + 1) * dt:
+        if self._paced:
+            now = self._wait_until(self._t0 + self.sample_index * self._dt_s)
+            if now > self._t0 + (self.sample_index + 1) * self._dt_s:
                 self._late += 1
-        writer = self._writer
-        patch_v = self.power_stage.step(writer.latched)
-        u = self._u
-        u[:len(patch_v)] = patch_v
-        y = self.plant.step(u)
+        self.power_stage.step(self._writer.latched, self._stage_out)
+        y = self.plant.step_in_place()
         if self.noise.active:
             np.add(y, self.noise.row(), out=self._y)
             y = self._y

@@ -58,13 +58,14 @@ class DiscretePlant:
     """
 
     def __init__(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
-        a = np.atleast_2d(np.asarray(a, dtype=float))
-        n = a.shape[0]
-        b = np.asarray(b, dtype=float).reshape(n, -1)
-        c = np.asarray(c, dtype=float).reshape(-1, n)
-        d = np.asarray(d, dtype=float).reshape(c.shape[0], b.shape[1])
-        if a.shape != (n, n):
+        d = np.atleast_2d(np.asarray(d, dtype=float))
+        a = np.asarray(a, dtype=float)
+        n = a.shape[0] if a.size else 0
+        if a.size and a.shape != (n, n):
             raise ValueError(f"a must be square, got shape {a.shape}")
+        a = a.reshape(n, n)
+        b = np.asarray(b, dtype=float).reshape(n, d.shape[1])
+        c = np.asarray(c, dtype=float).reshape(d.shape[0], n)
         self.a, self.b, self.c, self.d = a, b, c, d
         self.n_states, self.n_inputs, self.n_outputs = n, b.shape[1], c.shape[0]
         # Per-sample path: s = [x; u], r = [[A, B], [C, D]] s = [x_next; y].
@@ -111,6 +112,17 @@ class DiscretePlant:
         """One sample: returns ``y[k]`` (an internal buffer, valid until the next call), shape
         ``(p,)``, and advances the state with input ``u[k]`` (shape ``(m,)``)."""
         self._u[:] = u
+        self._stacked.dot(self._s, self._r)
+        self._x[:] = self._x_next
+        return self._y
+
+    @property
+    def input_buffer(self) -> np.ndarray:
+        """The input ``u[k]`` that :meth:`step_in_place` uses, shape ``(m,)`` (write into it)."""
+        return self._u
+
+    def step_in_place(self) -> np.ndarray:
+        """:meth:`step` with the input already written into :attr:`input_buffer`."""
         self._stacked.dot(self._s, self._r)
         self._x[:] = self._x_next
         return self._y

@@ -24,6 +24,7 @@ from drivers.base import Fault
 
 AMBIENT_TEMPERATURE_C = 30.0
 OVER_TEMPERATURE_C = 95.0
+IDEAL_POLE = 1e-9
 
 ChannelSelector = Sequence[int | str] | int | str | None
 
@@ -121,8 +122,11 @@ class PowerStage:
     def _refresh(self) -> None:
         dt = self._dt_s
         finite = np.isfinite(self.bandwidth_hz) & (dt > 0)
-        self._pole = np.where(finite, np.exp(-2.0 * np.pi * np.where(finite, self.bandwidth_hz, 0)
-                                             * dt), 0.0)
+        pole = np.where(finite, np.exp(-2.0 * np.pi * np.where(finite, self.bandwidth_hz, 0) * dt),
+                        0.0)
+        # A pole below IDEAL_POLE (bandwidth above ~3.3 times the sample rate) changes the output by
+        # less than 1e-9 of a step, far below a converter's resolution: the stage is then ideal.
+        self._pole = np.where(pole < IDEAL_POLE, 0.0, pole)
         self._lag = bool(np.any(self._pole > 0.0))
         self._drive = (1.0 - self._pole) * self.gain_v_per_v
         self._slew_step = self.slew_rate_v_per_s * dt if dt > 0 else np.full(len(self.channels),
@@ -214,10 +218,11 @@ class PowerStage:
             self._apply_fault(fault, idx)
 
     # -- signal path ---------------------------------------------------------------------------
-    def step(self, command_v: np.ndarray) -> np.ndarray:
+    def step(self, command_v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """One tick: the DAQ output ``command_v`` (shape ``(channels,)``) to volts at the patches.
 
-        Returns :attr:`output_v` (updated in place)."""
+        Updates :attr:`output_v` and returns it; with ``out``, the result is also written there
+        (the simulated DAQ passes its plant's input buffer)."""
         if self._scheduled and self._scheduled[0][0] <= self.sample_index:
             self._fire_due(self.sample_index)
         self.sample_index += 1
@@ -235,14 +240,16 @@ class PowerStage:
             np.maximum(tmp, self._neg_slew_step, out=tmp)
             slew += tmp
             source = slew
-        out = self.output_v
-        np.minimum(source, self._high, out=out)
-        np.maximum(out, self._low, out=out)
+        result = self.output_v
+        np.minimum(source, self._high, out=result)
+        np.maximum(result, self._low, out=result)
         if not self._all_active:
-            out *= self._active
+            result *= self._active
             self._lag_v *= self._active
             self._slew_v *= self._active
-        return out
+        if out is not None:
+            out[:] = result
+        return result
 
     def process(self, command_v: np.ndarray) -> np.ndarray:
         """A block of DAQ outputs ``command_v`` (shape ``(N, channels)``) to patch volts (new array)."""
