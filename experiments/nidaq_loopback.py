@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import ChannelSpec, Daq, DriverError, Timing, TimingMode
+from drivers.base import ChannelSpec, Daq, DriverError, FaultError, Timing, TimingMode
 from labrig.analysis import amplitude_at
 
 
@@ -195,13 +195,15 @@ def check_watchdog(daq: Daq, lb: Loopback, timeout_s: float,
         ai.read_sample()
         ao.write_sample(level)
     sleep(3 * timeout_s)  # the loop stalls: nothing feeds the watchdog
-    stalled = float(np.mean([ai.read_sample()[0] for _ in range(5)]))
     expired = bool(getattr(daq, "watchdog_expired", False))
-    rows = [
-        Check("watchdog", "watchdog expired after the stall", str(expired), "True", expired),
-        Check("watchdog", "output during the stall (V)", f"{stalled:.4f}", "|v| <= 0.02",
-              abs(stalled) <= 0.02),
-    ]
+    rows = [Check("watchdog", "watchdog expired after the stall", str(expired), "True", expired)]
+    try:
+        stalled = float(np.mean([ai.read_sample()[0] for _ in range(5)]))
+        rows.append(Check("watchdog", "output during the stall (V)", f"{stalled:.4f}",
+                          "|v| <= 0.02", abs(stalled) <= 0.02))
+    except FaultError as exc:
+        rows.append(Check("watchdog", "output during the stall (V)",
+                          f"unread: {str(exc).splitlines()[0]}", "|v| <= 0.02", False))
     try:
         daq.stop()
     except DriverError as exc:

@@ -705,6 +705,25 @@ def test_watchdog_expiry_is_a_fault_and_stop_unlocks_the_outputs(driver, clock):
     daq.close()
 
 
+def test_a_failing_watchdog_feed_stops_the_run_with_the_outputs_at_zero(driver, clock):
+    daq = opened(driver, clock)
+    ai, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0), BEAM_IN, BEAM_OUT)
+    daq.start()
+    driver.reset_calls()
+    driver.interpreter.control_watchdog_task.side_effect = DaqError("device removed", -50405)
+    clock.t = 1.0
+    with pytest.raises(DriverError, match="feeding the watchdog failed: device removed"):
+        ai.read_sample()
+    assert driver.calls == sequence(
+        [call.wait_for_next_sample_clock("task-1", 10.0),
+         call.read_analog_f64("task-1", 1, 10.0, GROUP_BY_CHANNEL, ARRAY),
+         call.control_watchdog_task("watchdog", 0),
+         call.get_watchdog_attribute_bool("watchdog", "", WATCHDOG_HAS_EXPIRED)],
+        shutdown("task-1", "task-2", "task-3"),
+    )
+    daq.close()
+
+
 def test_the_expiration_state_of_every_output_is_zero_volts(driver, clock):
     daq = opened(driver, clock)
     daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), {}, BEAM_OUT)

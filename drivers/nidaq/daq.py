@@ -24,6 +24,7 @@ import time
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 from nidaqmx import Task
@@ -125,7 +126,7 @@ class NidaqAnalogInput(AnalogInput):
             got = s.reader.read_many_sample(view, n, timeout)
         except DaqError as exc:
             self._daq._fail(exc, f"reading {n} samples from {s.input_names}")
-        s.feed_watchdog()
+        s.feed_watchdog(self._daq)
         np.copyto(buffer[:got], view[:, :got].T)
         self._track_range(view[:, :got])
         return got
@@ -150,7 +151,7 @@ class NidaqAnalogInput(AnalogInput):
                 s.late += 1
                 if getattr(exc, "samps_per_chan_read", 0) >= 1:
                     break
-        s.feed_watchdog()
+        s.feed_watchdog(self._daq)
         self._track_range(self._sample[:, None])
         return self._sample.copy()
 
@@ -228,7 +229,7 @@ class NidaqAnalogOutput(AnalogOutput):
         except DaqError as exc:
             self._daq._fail(exc, f"writing {n} samples to {s.output_names}")
         s.written += done
-        s.feed_watchdog()
+        s.feed_watchdog(self._daq)
         return done
 
     def write_sample(self, values: np.ndarray) -> None:
@@ -253,7 +254,7 @@ class NidaqAnalogOutput(AnalogOutput):
             if exc.error_code not in LATE_WRITE_CODES:
                 self._daq._fail(exc, "single-point write")
             s.late += 1
-        s.feed_watchdog()
+        s.feed_watchdog(self._daq)
 
     def _condition(self, view: np.ndarray, what: str) -> None:
         """Refuse NaN and clip ``view`` (``(channels, n)``, in place) into the channel ranges."""
@@ -407,9 +408,12 @@ class _Session:
                 daq._fail(exc, "waiting for the next sample clock")
             self.late += 1
 
-    def feed_watchdog(self) -> None:
+    def feed_watchdog(self, daq: NidaqDaq) -> None:
         if self.watchdog is not None and self.running:
-            self.watchdog.feed()
+            try:
+                self.watchdog.feed()
+            except DaqError as exc:
+                daq._fail(exc, "feeding the watchdog")
 
     def start(self) -> None:
         """Fill the outputs' first samples, then start watchdog, outputs and inputs, in order."""
@@ -595,7 +599,7 @@ class NidaqDaq(Daq):
             extra = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
             raise DriverError(f"{self._where()}: {what} failed: {errors[0]}{extra}") from errors[0]
 
-    def _fail(self, exc: DaqError, what: str) -> None:
+    def _fail(self, exc: DaqError, what: str) -> NoReturn:
         """Shut everything down (outputs at 0 V), then raise a DriverError describing ``exc``."""
         s = self._session
         expired = False
