@@ -8,6 +8,7 @@ import math
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -44,7 +45,25 @@ def modal_system(
 
 def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bool,
                   with_d: bool) -> control.StateSpace:
-    sys = control.rss(n, p, m, strictly_proper=not with_d)
+    """Random stable system: real and complex poles (damping 0.5 % to 100 %) in a random,
+    moderately conditioned basis; discretised by zero-order hold when ``discrete``."""
+    blocks = []
+    k = 0
+    while k < n:
+        if k + 1 < n and rng.random() < 0.7:
+            wn, z = 10 ** rng.uniform(-1, 1.5), 10 ** rng.uniform(-2.3, 0)
+            blocks.append(np.array([[-z * wn, wn * np.sqrt(1 - z * z)],
+                                    [-wn * np.sqrt(1 - z * z), -z * wn]]))
+            k += 2
+        else:
+            blocks.append(np.array([[-(10 ** rng.uniform(-1, 1.5))]]))
+            k += 1
+    T = np.eye(n) + 0.4 * rng.standard_normal((n, n)) / np.sqrt(n)
+    A = T @ scipy.linalg.block_diag(*blocks) @ np.linalg.inv(T)
+    B = rng.standard_normal((n, m))
+    C = rng.standard_normal((p, n))
+    D = rng.standard_normal((p, m)) if with_d else np.zeros((p, m))
+    sys = control.ss(A, B, C, D)
     if discrete:
         sys = control.c2d(sys, float(rng.uniform(0.01, 0.5)))
     return sys
@@ -62,7 +81,6 @@ def rel(a: float, b: float) -> float:
 @pytest.mark.parametrize("with_d", [False, True])
 def test_random_systems_match_ab13dd(discrete: bool, with_d: bool) -> None:
     rng = np.random.default_rng(11 + 2 * discrete + with_d)
-    np.random.seed(7 + 2 * discrete + with_d)  # control.rss draws from the global generator
     for _ in range(40):
         n, p, m = (int(x) for x in rng.integers(1, [15, 5, 5]))
         sys = random_stable(rng, n, p, m, discrete, with_d)
@@ -114,7 +132,6 @@ def test_discrete_modal_system_matches_ab13dd() -> None:
 )
 def test_norm_is_absolutely_homogeneous(seed: int, scale: float, discrete: bool) -> None:
     rng = np.random.default_rng(seed)
-    np.random.seed(seed % 2**32)
     sys = random_stable(rng, int(rng.integers(1, 10)), 2, 3, discrete, bool(rng.integers(2)))
     gamma, _ = hinfnorm(sys)
     gamma_scaled, _ = hinfnorm(scale * sys)
@@ -199,8 +216,7 @@ def test_bad_arguments() -> None:
 @pytest.mark.parametrize("dt", [0.0, 0.05])
 def test_frequency_response_and_peak_vectors_against_numpy(dt: float) -> None:
     rng = np.random.default_rng(8)
-    np.random.seed(8)
-    sys = control.rss(7, 3, 2)
+    sys = random_stable(rng, 7, 3, 2, False, True)
     if dt:
         sys = control.c2d(sys, dt)
     omega = np.array([0.0, 0.3, 2.0, 17.0])
@@ -213,7 +229,6 @@ def test_frequency_response_and_peak_vectors_against_numpy(dt: float) -> None:
         assert sigma == pytest.approx(np.linalg.svd(direct, compute_uv=False)[0], rel=1e-12)
         np.testing.assert_allclose(direct @ v, sigma * u, rtol=1e-10, atol=1e-12)
         assert np.vdot(u, direct @ v).real == pytest.approx(sigma, rel=1e-12)
-    assert rng is not None
 
 
 def test_schur_fallback_for_defective_a() -> None:
@@ -230,9 +245,9 @@ def test_schur_fallback_for_defective_a() -> None:
 
 
 def test_frequency_derivative_against_finite_differences() -> None:
-    np.random.seed(21)
+    rng = np.random.default_rng(21)
     for dt in (0.0, 0.1):
-        sys = control.rss(6, 2, 3)
+        sys = random_stable(rng, 6, 2, 3, False, True)
         if dt:
             sys = control.c2d(sys, dt)
         fr = FrequencyResponse(sys)
@@ -261,8 +276,7 @@ def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
     # a parameterised system: the gradient of gamma(t) at its (simple) peak is Re(u^H dG v),
     # assembled from sigma_max_gradient's partials dA..dD
     rng = np.random.default_rng(17)
-    np.random.seed(17)
-    base = control.rss(6, 2, 2)
+    base = random_stable(rng, 6, 2, 2, False, True)
     if dt:
         base = control.c2d(base, dt)
     A0, B0, C0, D0 = (np.asarray(M) for M in (base.A, base.B, base.C, base.D))

@@ -6,34 +6,96 @@ For a stable continuous system ``G(s) = C (sI - A)^-1 B + D`` and a level ``gamm
 transfer matrix and related problems")::
 
     H = [[F, G], [Q, -F^T]],   R = gamma^2 I - D^T D,   F = A + B R^-1 D^T C,
-    G = B R^-1 B^T,            Q = -C^T (I + D R^-1 D^T) C.
+    G = B R^-1 B^T,            Q = -C^T (I + D R^-1 D^T) C,
 
-The eigenvalues come either from a dense eigenvalue solve of the 2n x 2n matrix or, for larger n,
-from Van Loan's squared-Hamiltonian idea (Van Loan 1984, "A symplectic method for approximating all
-the eigenvalues of a Hamiltonian matrix"): ``W = H^2`` is skew-Hamiltonian, each of its eigenvalues
-``lambda^2`` is double, and one copy of each is the spectrum of an n x n Hessenberg matrix. That
-matrix is built here by an isotropic Arnoldi process on ``W`` (Mehrmann & Watkins 2001,
-"Structure-preserving methods for computing eigenpairs of large sparse skew-Hamiltonian/Hamiltonian
-pencils"): a Krylov basis that is kept orthogonal to both itself and its image under ``J``, so that
-after n steps it spans an invariant Lagrangian subspace. This halves the dimension of the dense
-eigenvalue problem (an eighth of the work) at the price of ``O(eps ||H||^2)`` absolute errors in
-``lambda^2``, which only matters for eigenvalues far smaller than ``||H||`` (and those are then only
-flagged for a direct evaluation of ``sigma_max``, never trusted blindly).
+that is ``H = blockdiag(A, -A^T) + L P`` with thin ``L`` and ``P`` (rank at most 3m + p).
+
+The eigenvalues come from a dense solve of the 2n x 2n matrix for small n, and otherwise from Van
+Loan's squared Hamiltonian (Van Loan 1984, "A symplectic method for approximating all the
+eigenvalues of a Hamiltonian matrix"): ``W = H^2`` is skew-Hamiltonian, each of its eigenvalues
+``lambda^2`` is double, and one copy of each is the spectrum of an n x n Hessenberg matrix, built
+here by the isotropic Arnoldi process of Mehrmann & Watkins (2001, "Structure-preserving methods
+for computing eigenpairs of large sparse skew-Hamiltonian/Hamiltonian pencils"): a Krylov basis of
+``W`` kept orthogonal to itself and to its image under ``J``, which after n steps spans an
+invariant Lagrangian subspace. Each step costs two structured products with ``H`` (``O(n (m + p))``
+for a tridiagonal ``A`` such as a real modal form) and the reorthogonalisation, and the final dense
+eigenvalue problem has half the size (an eighth of the work). The price is an absolute error of
+order ``eps ||H||^2`` in ``lambda^2``, so the squared route is only used when the spread of the
+spectrum keeps that small, and near-imaginary eigenvalues are flagged generously: the caller
+evaluates ``sigma_max`` at every flagged frequency, so a spurious flag costs an evaluation, never a
+wrong answer.
 """
 
 from __future__ import annotations
 
+import ctypes
+import math
+
 import numpy as np
 import scipy.linalg
+import scipy.linalg.cython_lapack
 
 #: Below this state dimension the dense 2n x 2n eigenvalue solve is faster than the Arnoldi process.
-ARNOLDI_MIN_STATES = 48
+ARNOLDI_MIN_STATES = 40
+#: Up to this state dimension the Arnoldi process multiplies by an explicitly formed ``H^2``.
+DENSE_SQUARE_MAX_STATES = 160
+#: The squared route is used only while ``||H|| / min |eig(A)|`` stays below this spread.
+ARNOLDI_MAX_SPREAD = 1e4
+
+_EPS = float(np.finfo(float).eps)
+
+
+def _load_dhseqr() -> object | None:
+    """LAPACK's Hessenberg eigenvalue routine from scipy's Cython LAPACK table, or None."""
+    try:
+        capsule = scipy.linalg.cython_lapack.__pyx_capi__["dhseqr"]
+        api = ctypes.pythonapi
+        api.PyCapsule_GetName.restype = ctypes.c_char_p
+        api.PyCapsule_GetName.argtypes = [ctypes.py_object]
+        api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+        api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        ptr = api.PyCapsule_GetPointer(capsule, api.PyCapsule_GetName(capsule))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return None
+    ip = ctypes.POINTER(ctypes.c_int)
+    dp = ctypes.POINTER(ctypes.c_double)
+    proto = ctypes.CFUNCTYPE(
+        None, ctypes.c_char_p, ctypes.c_char_p, ip, ip, ip, dp, ip, dp, dp, dp, ip, dp, ip, ip
+    )
+    return proto(ptr)
+
+
+_DHSEQR = _load_dhseqr()
+
+
+def hessenberg_eigvals(Hk: np.ndarray) -> np.ndarray:
+    """Eigenvalues of an upper Hessenberg matrix (n, n) by LAPACK ``dhseqr`` (no reduction)."""
+    n = Hk.shape[0]
+    if _DHSEQR is None or n == 0:
+        return np.linalg.eigvals(Hk)
+    h = np.array(Hk, dtype=float, order="F")
+    wr = np.empty(n)
+    wi = np.empty(n)
+    z = np.empty(1)
+    lwork = 11 * n
+    work = np.empty(lwork)
+    c = ctypes.c_int
+    dp = ctypes.POINTER(ctypes.c_double)
+    nn, one, ldz, lw, info = c(n), c(1), c(1), c(lwork), c(0)
+    _DHSEQR(
+        b"E", b"N", ctypes.byref(nn), ctypes.byref(one), ctypes.byref(nn), h.ctypes.data_as(dp),
+        ctypes.byref(nn), wr.ctypes.data_as(dp), wi.ctypes.data_as(dp), z.ctypes.data_as(dp),
+        ctypes.byref(ldz), work.ctypes.data_as(dp), ctypes.byref(lw), ctypes.byref(info),
+    )
+    if info.value != 0:
+        return np.linalg.eigvals(Hk)
+    return wr + 1j * wi
 
 
 def balance(
     A: np.ndarray, B: np.ndarray, C: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A diagonal state scaling ``T`` that balances ``A`` (``T^-1 A T``, ``T^-1 B``, ``C T``).
+    """A diagonal state scaling ``T`` that balances ``A``: returns ``(T^-1 A T, T^-1 B, C T)``.
 
     The transfer function is unchanged; the Hamiltonian of the scaled realisation is related to the
     original one by the symplectic similarity ``diag(T, T^-1)``, so its eigenvalues are unchanged
@@ -47,148 +109,210 @@ def balance(
     return A * (1.0 / scale)[:, None] * scale[None, :], B / scale[:, None], C * scale[None, :]
 
 
-def hamiltonian_blocks(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Low-rank pieces of the Hamiltonian at level ``gamma`` (> sigma_max(D)).
-
-    Returns ``(F, Bg, Cg, G_scale, Q_scale)`` such that ``G = Bg Bg^T`` and ``Q = -Cg^T Cg`` with
-    ``Bg`` (n, m) and ``Cg`` (p, n), plus the dense ``F`` (n, n); the last two entries are the
-    factors ``R^-1`` and ``I + D R^-1 D^T`` for reference.
-    """
-    m = B.shape[1]
-    R = gamma * gamma * np.eye(m) - D.T @ D
-    Rc = np.linalg.cholesky(R)
-    Rinv = np.linalg.inv(R)
-    F = A + B @ (Rinv @ (D.T @ C))
-    Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
-    S = np.eye(D.shape[0]) + D @ Rinv @ D.T
-    Sc = np.linalg.cholesky(S)
-    Cg = Sc.T @ C
-    return F, Bg, Cg, R, Rinv, S
+def is_tridiagonal(A: np.ndarray) -> bool:
+    """True when ``A`` (n, n) has no entry outside its three central diagonals."""
+    n = A.shape[0]
+    if n < 3:
+        return True
+    return not (np.triu(A, 2).any() or np.tril(A, -2).any())
 
 
-def hamiltonian(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float
-) -> np.ndarray:
-    """The dense 2n x 2n Hamiltonian at level ``gamma`` (see the module docstring).
+class Hamiltonian:
+    """The Hamiltonian of ``(A, B, C, D)`` at a level ``gamma``, in low-rank form.
+
+    ``(A, B, C, D)`` (shapes (n, n), (n, m), (p, n), (p, m)) is a stable continuous realisation,
+    preferably balanced (:func:`balance`); ``gamma > sigma_max(D)``.
 
     Example::
 
         >>> import numpy as np
-        >>> H = hamiltonian(np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]),
+        >>> h = Hamiltonian(np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]),
         ...                 np.zeros((1, 1)), 2.0)
-        >>> np.sort(np.linalg.eigvals(H).real).round(4).tolist()   # +-sqrt(1 - 1/4)
+        >>> np.sort(np.linalg.eigvals(h.dense()).real).round(4).tolist()   # +-sqrt(1 - 1/4)
         [-0.866, 0.866]
     """
-    F, Bg, Cg, *_ = hamiltonian_blocks(A, B, C, D, gamma)
-    n = A.shape[0]
-    H = np.empty((2 * n, 2 * n))
-    H[:n, :n] = F
-    H[:n, n:] = Bg @ Bg.T
-    H[n:, :n] = -(Cg.T @ Cg)
-    H[n:, n:] = -F.T
-    return H
 
-
-def _symplectic_scale(Bg: np.ndarray, Cg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Scale ``Bg`` by ``a`` and ``Cg`` by ``1/a`` (a symplectic similarity) to equal norms."""
-    nb = np.linalg.norm(Bg)
-    nc = np.linalg.norm(Cg)
-    if nb == 0.0 or nc == 0.0:
-        return Bg, Cg
-    a = np.sqrt(nc / nb)
-    return Bg * a, Cg / a
-
-
-def _eigvals_squared(F: np.ndarray, Bg: np.ndarray, Cg: np.ndarray) -> np.ndarray:
-    """Eigenvalues ``mu = lambda^2`` of ``H^2`` (one copy each) by isotropic Arnoldi, (n,)."""
-    n = F.shape[0]
-    Ft = np.ascontiguousarray(F.T)
-    G = Bg @ Bg.T
-    Q = Cg.T @ Cg
-
-    def apply_h(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return F @ x + G @ y, -(Q @ x) - Ft @ y
-
-    V = np.zeros((n, 2 * n))  # columns [x-part | y-part] of each basis vector, stored by rows
-    Hk = np.zeros((n, n))
-    rng = np.random.default_rng(12345)
-    start = rng.standard_normal(2 * n)
-    w = start / np.linalg.norm(start)
-    k = 0
-    scale = np.linalg.norm(F, 1) ** 2 + np.linalg.norm(G, 1) * np.linalg.norm(Q, 1)
-    while k < n:
-        V[k] = w
-        x, y = apply_h(w[:n], w[n:])
-        x, y = apply_h(x, y)
-        w = np.concatenate((x, y))
-        Vk = V[: k + 1]
-        # J v = [y; -x]: orthogonalise against V and J V (classical Gram-Schmidt, twice)
-        for _ in range(2):
-            c1 = Vk @ w
-            wj = np.concatenate((-w[n:], w[:n]))  # J^T w, so that (J v)^T w = v^T J^T w
-            c2 = Vk @ wj
-            w = w - c1 @ Vk
-            corr = c2 @ Vk
-            w[:n] -= corr[n:]
-            w[n:] += corr[:n]
-            Hk[: k + 1, k] += c1
-        k += 1
-        if k == n:
-            break
-        beta = np.linalg.norm(w)
-        if beta > 1e-13 * scale:
-            Hk[k, k - 1] = beta
-            w = w / beta
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float,
+        tridiagonal: bool | None = None,
+    ) -> None:
+        n, m = B.shape
+        p = C.shape[0]
+        R = gamma * gamma * np.eye(m) - D.T @ D
+        Rc = np.linalg.cholesky(R)
+        Rinv_DtC = scipy.linalg.cho_solve((Rc, True), D.T @ C, check_finite=False)
+        Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
+        S = np.eye(p) + D @ scipy.linalg.cho_solve((Rc, True), D.T, check_finite=False)
+        Cg = np.linalg.cholesky(S).T @ C
+        # symplectic scaling diag(a I, I / a): equal weight of the G and Q blocks
+        nb, nc = np.linalg.norm(Bg), np.linalg.norm(Cg)
+        if nb > 0.0 and nc > 0.0:
+            a = np.sqrt(nc / nb)
+            Bg, Cg = Bg * a, Cg / a
+        self.n, self.A = n, A
+        self.tridiagonal = is_tridiagonal(A) if tridiagonal is None else tridiagonal
+        # H = blockdiag(A, -A^T) + L P, with P = blockdiag(Px, Py), L = [[Lxx, Lxy], [Lyx, Lyy]]:
+        # top = A x + B (R^-1 D^T C x) + Bg (Bg^T y), bottom = -A^T y - Cg^T (Cg x) - (..)^T (B^T y)
+        has_d = bool(D.any())
+        if has_d:
+            self.Px = np.vstack((Rinv_DtC, Cg))
+            self.Py = np.vstack((Bg.T, B.T))
+            self.Lt = np.hstack((B, Bg))
+            self.Lb = -np.hstack((Cg.T, Rinv_DtC.T))
         else:
-            # invariant subspace found: restart with a random vector in the complement
-            w = rng.standard_normal(2 * n)
-            Vk = V[:k]
-            for _ in range(2):
-                w = w - (Vk @ w) @ Vk
-                wj = np.concatenate((-w[n:], w[:n]))
-                corr = (Vk @ wj) @ Vk
-                w[:n] -= corr[n:]
-                w[n:] += corr[:n]
-            w = w / np.linalg.norm(w)
-    return np.linalg.eigvals(Hk)
+            self.Px, self.Py, self.Lt, self.Lb = Cg, Bg.T, Bg, -Cg.T
+        self._has_d = has_d
+        self._m = m
+        if self.tridiagonal:
+            d = np.diag(A)
+            up = np.diag(A, 1) if n > 1 else np.zeros(0)
+            lo = np.diag(A, -1) if n > 1 else np.zeros(0)
+            self._dd = np.concatenate((d, -d))
+            self._up = np.concatenate((up, [0.0], -lo))
+            self._lo = np.concatenate((lo, [0.0], -up))
+        else:
+            self._At = np.ascontiguousarray(A.T)
 
-
-def hamiltonian_eigvals(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float
-) -> np.ndarray:
-    """Eigenvalues with nonnegative imaginary part... of the Hamiltonian at level ``gamma``.
-
-    Returns the eigenvalues ``lambda`` (complex, shape (k,)), from the dense solve for small n
-    and ``sqrt(mu)`` of the squared Hamiltonian for large n (then only one of each ``+-lambda``).
-    """
-    F, Bg, Cg, *_ = hamiltonian_blocks(A, B, C, D, gamma)
-    Bg, Cg = _symplectic_scale(Bg, Cg)
-    n = A.shape[0]
-    if n < ARNOLDI_MIN_STATES:
+    def dense(self) -> np.ndarray:
+        """The 2n x 2n matrix."""
+        n = self.n
         H = np.empty((2 * n, 2 * n))
-        H[:n, :n] = F
-        H[:n, n:] = Bg @ Bg.T
-        H[n:, :n] = -(Cg.T @ Cg)
-        H[n:, n:] = -F.T
-        return np.linalg.eigvals(H)
-    return np.sqrt(_eigvals_squared(F, Bg, Cg).astype(complex))
+        if self._has_d:
+            m = self._m
+            px = self.Px.shape[0]
+            H[:n, :n] = self.A + self.Lt[:, :m] @ self.Px[:m]
+            H[:n, n:] = self.Lt[:, m:] @ self.Py[:m]
+            H[n:, :n] = self.Lb[:, : px - m] @ self.Px[m:]
+            H[n:, n:] = self.Lb[:, px - m :] @ self.Py[m:] - self.A.T
+        else:
+            H[:n, :n] = self.A
+            H[:n, n:] = self.Lt @ self.Py
+            H[n:, :n] = self.Lb @ self.Px
+            H[n:, n:] = -self.A.T
+        return H
+
+    def norm_estimate(self) -> float:
+        """An upper bound of ``||H||_2`` (Frobenius norms, cheap)."""
+        thin = np.linalg.norm(self.Px) + np.linalg.norm(self.Py)
+        return float(
+            np.linalg.norm(self.A) + (np.linalg.norm(self.Lt) + np.linalg.norm(self.Lb)) * thin
+        )
+
+    def matvec(self, w: np.ndarray) -> np.ndarray:
+        """``H w`` for ``w`` (2n,)."""
+        n = self.n
+        x, y = w[:n], w[n:]
+        if self.tridiagonal:
+            out = self._dd * w
+            out[:-1] += self._up * w[1:]
+            out[1:] += self._lo * w[:-1]
+        else:
+            out = np.empty(2 * n)
+            out[:n] = self.A @ x
+            out[n:] = self._At @ y
+            out[n:] *= -1.0
+        qx = self.Px @ x
+        qy = self.Py @ y
+        if self._has_d:
+            m = self._m
+            out[:n] += self.Lt @ np.concatenate((qx[:m], qy[:m]))
+            out[n:] += self.Lb @ np.concatenate((qx[m:], qy[m:]))
+        else:
+            out[:n] += self.Lt @ qy
+            out[n:] += self.Lb @ qx
+        return out
+
+    def squared_eigvals(self) -> np.ndarray:
+        """Eigenvalues ``mu = lambda^2`` of ``H^2``, one copy of each, (n,): isotropic Arnoldi."""
+        n = self.n
+        if n <= DENSE_SQUARE_MAX_STATES:
+            H = self.dense()
+            W = H @ H
+
+            def apply_w(x: np.ndarray) -> np.ndarray:
+                return W @ x
+        else:
+
+            def apply_w(x: np.ndarray) -> np.ndarray:
+                return self.matvec(self.matvec(x))
+
+        V = np.empty((n, 2 * n))
+        M = np.empty((2, 2 * n))
+        Hk = np.zeros((n, n))
+        rng = np.random.default_rng(20011)
+        w = rng.standard_normal(2 * n)
+        w /= math.sqrt(w @ w)
+        tiny = 1e3 * _EPS * self.norm_estimate() ** 2
+        for k in range(n):
+            V[k] = w
+            w = apply_w(w)
+            Vk = V[: k + 1]
+            before = math.sqrt(w @ w)
+            # classical Gram-Schmidt against V and J V (J v = [y; -x]), repeated while it cancels
+            for _ in range(3):
+                M[0] = w
+                M[1, :n] = -w[n:]
+                M[1, n:] = w[:n]
+                c = M @ Vk.T
+                r = c @ Vk
+                w -= r[0]
+                w[:n] -= r[1, n:]
+                w[n:] += r[1, :n]
+                Hk[: k + 1, k] += c[0]
+                after = math.sqrt(w @ w)
+                if after > 0.5 * before:
+                    break
+                before = after
+            if k + 1 == n:
+                break
+            if after > tiny:
+                Hk[k + 1, k] = after
+                w /= after
+            else:
+                # an invariant subspace: continue from a random vector of the complement
+                w = self._complement_vector(Vk, rng)
+        return hessenberg_eigvals(Hk)
+
+
+    def _complement_vector(self, Vk: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A random unit vector orthogonal to the rows of ``Vk`` and to their images under J."""
+        n = self.n
+        w = rng.standard_normal(2 * n)
+        for _ in range(2):
+            w -= (Vk @ w) @ Vk
+            r = (Vk @ np.concatenate((-w[n:], w[:n]))) @ Vk
+            w[:n] -= r[n:]
+            w[n:] += r[:n]
+        return w / math.sqrt(w @ w)
 
 
 def imaginary_axis_frequencies(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float,
-    rtol: float = 1e-6,
+    min_pole_magnitude: float, rtol: float = 1e-6, method: str = "auto",
 ) -> np.ndarray:
-    """Frequencies ``w >= 0`` (sorted) of the eigenvalues of the Hamiltonian on or near the
-    imaginary axis at level ``gamma``: every ``w`` where ``gamma`` is a singular value of
-    ``G(j w)`` is among them (plus possibly some spurious ones near lightly damped eigenvalues,
-    which the caller rules out by evaluating ``sigma_max``).
+    """Frequencies ``w >= 0`` (sorted) of the Hamiltonian's eigenvalues on or near the imaginary
+    axis at level ``gamma``: every ``w`` where ``gamma`` is a singular value of ``G(j w)`` is
+    among them, plus possibly spurious ones (the caller evaluates ``sigma_max`` there).
 
-    ``(A, B, C, D)`` must be a stable continuous realisation (balanced for accuracy) and
-    ``gamma > sigma_max(D)``.
+    ``(A, B, C, D)``: a stable, balanced continuous realisation with ``gamma > sigma_max(D)``;
+    ``min_pole_magnitude`` the smallest ``|eig(A)|`` (decides whether the squared route is accurate
+    enough); ``rtol`` the relative distance to the axis below which an eigenvalue is flagged;
+    ``method`` ``"dense"``, ``"squared"`` or ``"auto"``.
     """
-    lam = hamiltonian_eigvals(A, B, C, D, gamma)
-    mag = np.abs(lam)
-    near = np.abs(lam.real) <= rtol * mag + 1e-14 * (mag.max(initial=0.0) + 1.0)
+    ham = Hamiltonian(A, B, C, D, gamma)
+    n = A.shape[0]
+    hnorm = ham.norm_estimate()
+    if method == "auto":
+        spread = hnorm / max(min_pole_magnitude, 1e-300)
+        squared = n >= ARNOLDI_MIN_STATES and spread <= ARNOLDI_MAX_SPREAD
+    else:
+        squared = method == "squared"
+    if squared:
+        mu = ham.squared_eigvals()
+        # lambda = sqrt(mu): Re(lambda) = Im(mu) / (2 w); errors in mu are ~ eps ||H||^2
+        err = 1e4 * _EPS * hnorm * hnorm
+        near = (mu.real <= err) & (np.abs(mu.imag) <= 2.0 * rtol * np.abs(mu) + err)
+        return np.unique(np.sqrt(np.maximum(-mu.real[near], 0.0)))
+    lam = np.linalg.eigvals(ham.dense())
+    near = np.abs(lam.real) <= rtol * np.abs(lam) + 1e3 * _EPS * hnorm
     return np.unique(np.abs(lam.imag[near]))

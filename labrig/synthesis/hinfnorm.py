@@ -56,6 +56,8 @@ __all__ = [
 
 #: Eigenvector matrices with a 1-norm condition number above this use the Schur form instead.
 _MODAL_COND_MAX = 1e8
+#: At most this many pole frequencies (the highest isolated resonances) are evaluated as candidates.
+_MAX_POLE_CANDIDATES = 48
 
 
 def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -75,6 +77,46 @@ def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     elif dt is True:
         dt = 1.0
     return A, B, C, D, float(dt)
+
+
+def _block_diagonal_eig(
+    A: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Eigenvalues and eigenvectors of a real block-diagonal ``A`` with 1 x 1 and 2 x 2 blocks
+    (the real modal form), block by block in closed form: ``(poles, V, V^-1)``, or None when
+    ``A`` is not of that form or a block is (nearly) defective."""
+    n = A.shape[0]
+    if n < 2 or np.triu(A, 2).any() or np.tril(A, -2).any():
+        return None
+    up, lo = np.diag(A, 1), np.diag(A, -1)
+    coupled = (up != 0.0) | (lo != 0.0)
+    if np.any(coupled[1:] & coupled[:-1]):
+        return None
+    i = np.flatnonzero(coupled)
+    j = i + 1
+    a, b, c, d = A[i, i], A[i, j], A[j, i], A[j, j]
+    half_tr = 0.5 * (a + d)
+    root = np.sqrt((0.25 * (a - d) ** 2 + b * c).astype(complex))
+    l1, l2 = half_tr + root, half_tr - root
+    use_b = np.abs(b) >= np.abs(c)
+    # eigenvector of [[a, b], [c, d]] for l: [b, l - a] or [l - d, c]
+    v11 = np.where(use_b, b, l1 - d)
+    v21 = np.where(use_b, l1 - a, c)
+    v12 = np.where(use_b, b, l2 - d)
+    v22 = np.where(use_b, l2 - a, c)
+    n1 = np.sqrt(np.abs(v11) ** 2 + np.abs(v21) ** 2)
+    n2 = np.sqrt(np.abs(v12) ** 2 + np.abs(v22) ** 2)
+    v11, v21, v12, v22 = v11 / n1, v21 / n1, v12 / n2, v22 / n2
+    det = v11 * v22 - v12 * v21
+    if np.any(np.abs(det) < 1e-8):
+        return None
+    poles = np.diag(A).astype(complex)
+    poles[i], poles[j] = l1, l2
+    V = np.eye(n, dtype=complex)
+    V[i, i], V[j, i], V[i, j], V[j, j] = v11, v21, v12, v22
+    Vinv = np.eye(n, dtype=complex)
+    Vinv[i, i], Vinv[i, j], Vinv[j, i], Vinv[j, j] = v22 / det, -v12 / det, -v21 / det, v11 / det
+    return poles, V, Vinv
 
 
 class FrequencyResponse:
@@ -121,19 +163,32 @@ class FrequencyResponse:
             self.poles = np.zeros(0, dtype=complex)
             self._ct = np.zeros((D.shape[0], 0), dtype=complex)
             self._bt = np.zeros((0, D.shape[1]), dtype=complex)
-            self._right = self._left = np.zeros((0, 0), dtype=complex)
+            self._right = np.zeros((0, 0), dtype=complex)
             return
-        poles, V = np.linalg.eig(A)
+        blocks = _block_diagonal_eig(A)
+        if blocks is not None:
+            poles, V, Vinv = blocks
+            cond = 1.0
+        else:
+            poles, V = np.linalg.eig(A)
+            try:
+                lu = scipy.linalg.lu_factor(V, check_finite=False)
+                rcond = scipy.linalg.lapack.zgecon(lu[0], np.linalg.norm(V, 1), norm="1")[0]
+                cond = 1.0 / rcond if rcond > 0.0 else np.inf
+            except (np.linalg.LinAlgError, ValueError):
+                cond = np.inf
+            Vinv = None
         self.poles = poles
-        try:
-            Vinv = np.linalg.inv(V)
-            cond = np.linalg.norm(V, 1) * np.linalg.norm(Vinv, 1)
-        except np.linalg.LinAlgError:
-            cond = np.inf
         if np.isfinite(cond) and cond <= _MODAL_COND_MAX:
-            self._ct = C @ V
-            self._bt = Vinv @ B
-            self._right, self._left = V, Vinv
+            if Vinv is None:
+                self._ct = C @ V
+                self._bt = scipy.linalg.lu_solve(lu, B.astype(complex), check_finite=False)
+                self._vlu = lu
+            else:
+                self._ct = C @ V
+                self._bt = Vinv @ B
+                self._vinv = Vinv
+            self._right = V
         else:
             self.modal = False
             T, U = scipy.linalg.schur(A.astype(complex), output="complex")
@@ -141,7 +196,7 @@ class FrequencyResponse:
             self._T = T
             self._ct = C @ U
             self._bt = U.conj().T @ B
-            self._right, self._left = U, U.conj().T
+            self._right = U
 
     # -- frequency points ---------------------------------------------------------------------
     def points(self, omega: np.ndarray | float) -> np.ndarray:
@@ -151,13 +206,18 @@ class FrequencyResponse:
             return np.exp(1j * w * self.dt)
         return 1j * w
 
+    def _modal_product(self, d: np.ndarray) -> np.ndarray:
+        """``Ct diag(d_k) Bt`` for each row ``d_k`` of ``d`` (K, n), by one product: (K, p, m)."""
+        K, n = d.shape
+        p, m = self.shape
+        if p <= m:
+            X = (self._ct[None, :, :] * d[:, None, :]).reshape(K * p, n) @ self._bt
+            return X.reshape(K, p, m)
+        X = self._ct @ (d[:, :, None] * self._bt[None, :, :]).transpose(1, 0, 2).reshape(n, K * m)
+        return X.reshape(p, K, m).transpose(1, 0, 2)
+
     def _resolvent_columns(self, s: np.ndarray, power: int = 1) -> np.ndarray:
-        """``(sI - Lambda)^-power Bt`` for each point, (K, n, m)."""
-        if self.modal:
-            d = 1.0 / (s[:, None] - self.poles[None, :])
-            if power == 2:
-                d = d * d
-            return d[:, :, None] * self._bt[None, :, :]
+        """``(sI - T)^-power Bt`` for each point (Schur factorisation), (K, n, m)."""
         n = self.poles.size
         out = np.empty((s.size, n, self.shape[1]), dtype=complex)
         for k, sk in enumerate(s):
@@ -173,6 +233,8 @@ class FrequencyResponse:
         s = np.atleast_1d(np.asarray(s, dtype=complex))
         if self.poles.size == 0:
             return np.broadcast_to(self.D.astype(complex), (s.size, *self.shape)).copy()
+        if self.modal:
+            return self._modal_product(1.0 / (s[:, None] - self.poles[None, :])) + self.D
         return self._ct @ self._resolvent_columns(s) + self.D
 
     def response(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
@@ -197,9 +259,8 @@ class FrequencyResponse:
             return G, np.zeros_like(G)
         if self.modal:
             d = 1.0 / (s[:, None] - self.poles[None, :])
-            X = d[:, :, None] * self._bt[None, :, :]
-            G = self._ct @ X + self.D
-            dG = -(self._ct @ (d[:, :, None] * X))
+            G = self._modal_product(d) + self.D
+            dG = -self._modal_product(d * d)
         else:
             X1 = self._resolvent_columns(s, 1)
             X2 = self._resolvent_columns(s, 2)
@@ -236,7 +297,11 @@ class FrequencyResponse:
         if self.modal:
             d = 1.0 / (s - self.poles)
             x = self._right @ (d * (self._bt @ v))
-            y = self._left.conj().T @ (np.conj(d) * (self._ct.conj().T @ u))
+            z = np.conj(d) * (self._ct.conj().T @ u)
+            if hasattr(self, "_vinv"):
+                y = self._vinv.conj().T @ z
+            else:
+                y = scipy.linalg.lu_solve(self._vlu, z, trans=2, check_finite=False)
             return x, y
         n = self.poles.size
         M = s * np.eye(n) - self._T
@@ -244,7 +309,16 @@ class FrequencyResponse:
         yt = scipy.linalg.solve_triangular(
             M, self._ct.conj().T @ u, trans="C", check_finite=False
         )
-        return x, self._left.conj().T @ yt
+        return x, self._right @ yt
+
+    def peak_estimates(self) -> np.ndarray:
+        """Each pole's isolated resonance height ``||c_k|| ||b_k|| / distance to the axis`` (n,),
+        a cheap ranking of the pole frequencies (modal factorisation only)."""
+        if self.dt:
+            dist = np.maximum(1.0 - np.abs(self.poles), 1e-300)
+        else:
+            dist = np.maximum(np.abs(self.poles.real), 1e-300)
+        return np.linalg.norm(self._ct, axis=0) * np.linalg.norm(self._bt, axis=1) / dist
 
 
 def freqresp(sys: control.StateSpace, omega: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -483,14 +557,19 @@ def _hinfnorm(
 
     peak = _Peak(fr)
     # --- candidates: poles, zero, Nyquist / infinity, warm start
+    upper = poles.imag >= 0.0
+    cp = poles[upper]
     if dt:
-        wp = np.abs(np.angle(poles))
-        width = np.maximum(-np.log(np.abs(poles)), 1e-12)
+        wp = np.abs(np.angle(cp))
+        width = np.maximum(-np.log(np.abs(cp)), 1e-12)
         edges = np.array([0.0, math.pi])
     else:
-        wp = np.abs(poles.imag)
-        width = np.maximum(np.abs(poles.real), 1e-12 * np.abs(poles))
+        wp = np.abs(cp.imag)
+        width = np.maximum(np.abs(cp.real), 1e-12 * np.abs(cp))
         edges = np.array([0.0])
+    if fr.modal and wp.size > _MAX_POLE_CANDIDATES:
+        keep = np.argsort(fr.peak_estimates()[upper])[::-1][:_MAX_POLE_CANDIDATES]
+        wp, width = wp[keep], width[keep]
     cand_w = [wp, edges]
     cand_h = [width, np.full(edges.size, np.min(np.abs(poles)) if not dt else 0.1)]
     if omega0 is not None:
@@ -516,18 +595,21 @@ def _hinfnorm(
     else:
         Ah, Bh, Ch, Dh = A, B, C, D
     Ah, Bh, Ch = balance(Ah, Bh, Ch)
+    if dt:
+        min_pole = float(np.min(np.abs((poles - 1.0) / (poles + 1.0))))
+    else:
+        min_pole = float(np.min(np.abs(poles)))
     for _ in range(100):
         level = max(best_f * (1.0 + tol), d_norm * (1.0 + tol), np.finfo(float).tiny)
-        nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level)
+        nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level, min_pole)
         if nu.size == 0:
             break
         w_cross = 2.0 * np.arctan(nu) if dt else nu
         pts = np.unique(np.concatenate((w_cross, [0.0], [math.pi] if dt else [])))
+        if pts.size < 2:
+            break
         mids = 0.5 * (pts[1:] + pts[:-1])
         half = 0.5 * (pts[1:] - pts[:-1])
-        if not dt:
-            mids = np.append(mids, pts[-1] * 2.0 + 1.0)
-            half = np.append(half, pts[-1] + 1.0)
         fm = peak.values(mids)
         if fm.max() <= level:
             break
