@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -10,6 +9,18 @@ from pathlib import Path
 import numpy as np
 
 from labrig.calibration import REPOSITORY_CALIBRATIONS
+
+
+def _string(text: str) -> str:
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ch == "\x7f":
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _value(v: object) -> str:
@@ -24,11 +35,11 @@ def _value(v: object) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)
+        return _string(v)
     if isinstance(v, list):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + "}"
+        return "{" + ", ".join(f"{_string(k)} = {_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
@@ -40,9 +51,9 @@ def dump_toml(data: dict, prefix: str = "") -> str:
     if prefix and (scalars or not tables):
         lines.append(f"[{prefix}]")
     for k, v in scalars.items():
-        lines.append(f"{json.dumps(k)} = {_value(v)}")
+        lines.append(f"{_string(k)} = {_value(v)}")
     for k, v in tables.items():
-        name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
+        name = f"{prefix}.{_string(k)}" if prefix else _string(k)
         lines.append(dump_toml(v, name))
     return "\n".join(lines) + "\n"
 
