@@ -349,16 +349,41 @@ def test_terminal_configuration_per_channel_overrides_the_default(clock):
         daq.close()
 
 
-def test_continuous_mode_prefills_zeros_when_nothing_was_written(driver, clock):
+def test_a_continuous_start_waits_for_the_first_block_so_outputs_stay_aligned(driver, clock):
+    daq = opened(driver, clock)
+    ai, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 2000.0, 400), BEAM_IN, BEAM_OUT)
+    driver.reset_calls()
+    daq.start()  # the rig's order: start, then write the first block
+    assert driver.calls == []  # DAQmx cannot start a generation on an empty buffer
+    ao.write(np.ones((100, 2)))
+    ai.read(50)
+    assert driver.calls == [
+        call.write_analog_f64("task-2", 100, False, 10.05, GROUP_BY_CHANNEL, ARRAY),
+        call.start_task("watchdog"), call.start_task("task-2"), call.start_task("task-1"),
+        call.read_analog_f64("task-1", 50, 10.025, GROUP_BY_CHANNEL, ARRAY),
+    ]
+    daq.close()
+
+
+def test_a_continuous_start_read_before_any_write_prefills_zeros(driver, clock):
     daq = opened(driver, clock, buffer_s=0.5)
     ai, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 2000.0), BEAM_IN, BEAM_OUT)
     assert call.cfg_samp_clk_timing("task-1", 2000.0, "", RISING,
                                     AcquisitionType.CONTINUOUS.value, 1000) in driver.calls
     driver.reset_calls()
     daq.start()
-    assert driver.calls[0] == call.write_analog_f64("task-2", 1000, False, 10.0,
-                                                    GROUP_BY_CHANNEL, ARRAY)
+    ai.read(10)
+    assert driver.calls == [
+        call.write_analog_f64("task-2", 1000, False, 10.0, GROUP_BY_CHANNEL, ARRAY),
+        call.start_task("watchdog"), call.start_task("task-2"), call.start_task("task-1"),
+        call.read_analog_f64("task-1", 10, 10.005, GROUP_BY_CHANNEL, ARRAY),
+    ]
     np.testing.assert_array_equal(driver.writes[0][1], np.zeros((2, 1000)))
+    daq.stop()
+    daq.start()
+    driver.reset_calls()
+    daq.stop()  # a start that never launched has nothing to stop but still zeroes
+    assert driver.calls == shutdown(None, None, "task-3", running=False)
     daq.close()
 
 
@@ -606,6 +631,7 @@ def test_an_exception_in_the_experiment_zeroes_stops_and_clears(driver, clock):
 def test_a_daqmx_error_mid_run_zeroes_and_stops_before_raising(driver, clock):
     daq = opened(driver, clock)
     ai, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    ao.write(np.zeros((10, 2)))  # the first block: start() launches at once
     daq.start()
     driver.reset_calls()
     driver.fail_on["read:task-1"] = DaqReadError("The application is not able to keep up",
@@ -626,14 +652,14 @@ def test_a_daqmx_error_mid_run_zeroes_and_stops_before_raising(driver, clock):
 
 def test_a_failing_start_zeroes_and_stops_what_had_started(driver, clock):
     daq = opened(driver, clock)
-    daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    _, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    ao.write(np.zeros((10, 2)))  # the first block: start() launches at once
     driver.reset_calls()
     driver.fail_on["start_task:task-1"] = DaqError("Resource is reserved", -50103)
     with pytest.raises(DriverError, match="starting the tasks failed: Resource is reserved"):
         daq.start()
     assert driver.calls == sequence(
-        [call.write_analog_f64("task-2", 100, False, 10.0, GROUP_BY_CHANNEL, ARRAY),
-         call.start_task("watchdog"), call.start_task("task-2"), call.start_task("task-1"),
+        [call.start_task("watchdog"), call.start_task("task-2"), call.start_task("task-1"),
          call.get_watchdog_attribute_bool("watchdog", "", WATCHDOG_HAS_EXPIRED)],
         shutdown("task-1", "task-2", "task-3"),
     )
@@ -642,7 +668,8 @@ def test_a_failing_start_zeroes_and_stops_what_had_started(driver, clock):
 
 def test_a_failing_stop_step_still_zeroes_the_outputs(driver, clock):
     daq = opened(driver, clock)
-    daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    _, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    ao.write(np.zeros((10, 2)))  # the first block: start() launches at once
     daq.start()
     driver.reset_calls()
     driver.interpreter.stop_task.side_effect = [DaqError("device removed", -50405), None, None]
@@ -655,7 +682,8 @@ def test_a_failing_stop_step_still_zeroes_the_outputs(driver, clock):
 
 def test_when_zeroing_fails_the_timed_task_is_aborted_and_zeroing_retried(driver, clock):
     daq = opened(driver, clock, watchdog=False)
-    daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), {}, BEAM_OUT)
+    _, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), {}, BEAM_OUT)
+    ao.write(np.zeros((10, 2)))  # the first block: start() launches at once
     daq.start()
     driver.reset_calls()
     driver.fail_on["write:task-2"] = DaqError("resource reserved", -50103)
@@ -736,10 +764,11 @@ def test_the_expiration_state_of_every_output_is_zero_volts(driver, clock):
 
 def test_a_forgotten_daq_is_zeroed_and_cleared_when_collected(driver, clock):
     daq = opened(driver, clock)
-    daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    ai, ao = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), BEAM_IN, BEAM_OUT)
+    ao.write(np.zeros((10, 2)))  # the first block: start() launches at once
     daq.start()
     driver.reset_calls()
-    del daq
+    del daq, ai, ao  # nothing refers to the DAQ any more
     gc.collect()
     assert driver.calls == sequence(shutdown("task-1", "task-2", "task-3"),
                                     clear("task-1", "task-2", "task-3", "watchdog"))

@@ -120,6 +120,11 @@ class NidaqAnalogInput(AnalogInput):
             raise DriverError("read_into() in SINGLE_POINT mode; use read_sample()")
         if n == 0:
             return 0
+        if s.pending:
+            try:
+                s.prefill_and_launch()
+            except DaqError as exc:
+                self._daq._fail(exc, "starting the tasks")
         view = s.input_view(n)
         timeout = n / self.sample_rate_hz + s.settings.timeout_s
         try:
@@ -198,6 +203,8 @@ class NidaqAnalogOutput(AnalogOutput):
 
         In ``FINITE`` mode the record is written before :meth:`NidaqDaq.start` (the rest of it is
         0 V); in ``CONTINUOUS`` mode blocks stream into the device buffer, before and after start.
+        A continuous start with nothing written waits for the first block (or read), so output
+        sample ``k`` always shares clock tick ``k`` with input sample ``k``.
         Values beyond a channel's range are clipped into it and counted in ``clipped_samples``.
         Example: ``ao.write(np.zeros((1000, 2)))`` is 1000.
         """
@@ -214,9 +221,9 @@ class NidaqAnalogOutput(AnalogOutput):
             return 0
         if s.timing.mode is TimingMode.FINITE:
             return s.stage_finite(block, self._condition)
-        if not s.running and s.written + n > s.buffer_samples:
+        if not s.launched and s.written + n > s.buffer_samples:
             raise DriverError(
-                f"before start() at most {s.buffer_samples} samples fit the output buffer "
+                f"before the clock starts at most {s.buffer_samples} samples fit the output buffer "
                 f"(Timing.samples_per_channel or [daq.nidaq] buffer_s); "
                 f"{s.written + n} were written"
             )
@@ -229,6 +236,11 @@ class NidaqAnalogOutput(AnalogOutput):
         except DaqError as exc:
             self._daq._fail(exc, f"writing {n} samples to {s.output_names}")
         s.written += done
+        if s.pending:
+            try:
+                s.launch()
+            except DaqError as exc:
+                self._daq._fail(exc, "starting the tasks")
         s.feed_watchdog(self._daq)
         return done
 
@@ -282,6 +294,8 @@ class _Session:
         self.input_names = ", ".join(c.physical for c in inputs)
         self.output_names = ", ".join(c.physical for c in outputs)
         self.running = False
+        self.pending = False
+        self.launched = False
         self.late = 0
         self.written = 0
         self.ai_task: Task | None = None
@@ -409,15 +423,21 @@ class _Session:
             self.late += 1
 
     def feed_watchdog(self, daq: NidaqDaq) -> None:
-        if self.watchdog is not None and self.running:
+        if self.watchdog is not None and self.watchdog.running:
             try:
                 self.watchdog.feed()
             except DaqError as exc:
                 daq._fail(exc, "feeding the watchdog")
 
     def start(self) -> None:
-        """Fill the outputs' first samples, then start watchdog, outputs and inputs, in order."""
+        """Fill the outputs' first samples, then start watchdog, outputs and inputs, in order.
+
+        DAQmx cannot start a generation with an empty buffer, so a ``CONTINUOUS`` start with
+        nothing written is pending until the first write (or read) launches it.
+        """
         timeout = self.settings.timeout_s
+        self.running = True
+        self.late = 0
         if self.writer is not None:
             mode = self.timing.mode
             if mode is TimingMode.FINITE:
@@ -425,15 +445,25 @@ class _Session:
                 view[:, self._staged:] = 0.0
                 self.writer.write_many_sample(view, timeout)
             elif mode is TimingMode.CONTINUOUS and self.written == 0:
-                view = self.output_view(self.buffer_samples)
-                view[:] = 0.0
-                self.written = self.writer.write_many_sample(view, timeout)
+                self.pending = True
+                return
             elif mode is TimingMode.SINGLE_POINT:
                 self.writer.write_one_sample(self._zeros, timeout)
+        self.launch()
+
+    def prefill_and_launch(self) -> None:
+        """Launch a pending start that is read before anything was written: a buffer of 0 V."""
+        view = self.output_view(self.buffer_samples)
+        view[:] = 0.0
+        self.written = self.writer.write_many_sample(view, self.settings.timeout_s)
+        self.launch()
+
+    def launch(self) -> None:
+        """Start the watchdog, then the outputs (waiting for the inputs' clock), then the inputs."""
+        self.pending = False
         if self.watchdog is not None:
             self.watchdog.start()
-        self.running = True
-        self.late = 0
+        self.launched = True
         if self.ao_task is not None:
             self.ao_task.start()
         if self.ai_task is not None:
@@ -446,11 +476,12 @@ class _Session:
         the tasks are in.
         """
         errors: list[BaseException] = []
-        was_running, self.running = self.running, False
+        was_started = self.launched
+        self.running = self.pending = self.launched = False
         self._staged = 0
         self.written = 0
         for task in (self.ai_task, self.ao_task):
-            if task is not None and was_running:
+            if task is not None and was_started:
                 _attempt(task.stop, errors)
         if self.watchdog is not None:
             _attempt(self.watchdog.stop, errors)
