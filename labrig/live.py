@@ -49,6 +49,7 @@ from labrig.errors import LabrigError
 LIVE_MODES = ("save", "spawn", "serve", "off")
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
+_SCALARS = rr.Scalars.descriptor_scalars()
 RIG_GRIDS: dict[str, tuple[int, int]] = {"plate": (5, 5)}
 EVENT_LEVELS = {
     "amplifier_fault": "ERROR",
@@ -162,7 +163,7 @@ class RerunSink:
         grid: tuple[int, int] | None = None,
         batch_s: float = 0.2,
         spectrum_window_s: float = 1.0,
-        spectrum_period_s: float = 0.5,
+        spectrum_period_s: float = 1.0,
         spectrum_max_hz: float | None = None,
         grpc_port: int = DEFAULT_GRPC_PORT,
         web_port: int = DEFAULT_WEB_PORT,
@@ -197,11 +198,13 @@ class RerunSink:
         self._sensors: list[str] = []
         self._actuators: list[str] = []
         self._sensor_stream = ""
+        self._offsets: dict[int, np.ndarray] = {}
         self._layout: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
         self._ring: np.ndarray | None = None
         self._ring_pos = 0
         self._ring_fill = 0
         self._since_spectrum = 0
+        self._abscissa_sent = False
         self.recording = rr.RecordingStream("labrig", recording_id=run_id)
         sinks: list = [rr.FileSink(str(self.rrd_path))]
         if mode in ("spawn", "serve"):
@@ -301,6 +304,7 @@ class RerunSink:
             self._ring_pos = 0
             self._ring_fill = 0
             self._since_spectrum = 0
+            self._abscissa_sent = False
         elif role == "actuators":
             self._actuators = channels
         layout = (tuple(self._sensors), tuple(self._actuators))
@@ -398,15 +402,18 @@ class RerunSink:
 
     def _send_columns(self, stream: _LiveStream, columns: np.ndarray) -> None:
         """Send ``columns`` (shape ``(channels, samples)``) with one ``send_columns`` per channel,
-        the time column built once, as integer nanoseconds."""
+        the time column built once, as integer nanoseconds, each sample a one-scalar row."""
         n = columns.shape[1]
         k = np.arange(stream.sent, stream.sent + n, dtype=float)
         nanos = np.round(stream.t0 * 1e9 + k * stream.ns_per_sample).astype(np.int64)
         index = [rr.TimeColumn("time", duration=nanos.view("timedelta64[ns]"))]
+        offsets = self._offsets.get(n)
+        if offsets is None:
+            offsets = self._offsets[n] = np.arange(n + 1, dtype=np.int32)
         rows = np.ascontiguousarray(columns)
         for path, row in zip(stream.paths, rows, strict=True):
-            self.recording.send_columns(path, indexes=index,
-                                        columns=rr.Scalars.columns(scalars=row))
+            column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(row), offsets=offsets)
+            self.recording.send_columns(path, indexes=index, columns=[column])
         stream.sent += n
 
     def _update_spectrum(self, stream: _LiveStream, block: np.ndarray) -> None:
@@ -433,10 +440,15 @@ class RerunSink:
         self.recording.set_time("time", duration=t_end)
         freq, amp = amplitude_spectrum(recent, stream.sample_rate_hz)
         top = self.spectrum_max_hz if self.spectrum_max_hz is not None else freq[-1]
-        keep = freq <= top
-        for j, channel in enumerate(self._sensors):
-            self.recording.log(f"/spectrum/{channel}",
-                               rr.BarChart(amp[keep, j], abscissa=freq[keep]))
+        bins = int(np.searchsorted(freq, top, side="right"))
+        values = np.ascontiguousarray(amp[:bins].T)
+        for channel, row in zip(self._sensors, values, strict=True):
+            if self._abscissa_sent:
+                chart = rr.BarChart.from_fields(values=row)
+            else:
+                chart = rr.BarChart(row, abscissa=freq[:bins])
+            self.recording.log(f"/spectrum/{channel}", chart)
+        self._abscissa_sent = True
         grid = self._grid_for_sensors()
         if grid is not None:
             rms = np.sqrt(np.mean(recent**2, axis=0)).reshape(grid)

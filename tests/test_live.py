@@ -122,7 +122,8 @@ def test_plate_spectrum_and_rms_per_patch(tmp_path: Path) -> None:
     assert data["/grid/rms"]["time"][-1] == int(round((len(t) - 1) / fs * 1e9))
     bars = data["/spectrum/sen07"]
     values = np.asarray(bars["BarChart:values"][-1][0]["buffer"])
-    freqs = np.asarray(bars["BarChart:abscissa"][-1][0]["buffer"])
+    assert len(bars["BarChart:values"]) == 2 and len(bars["BarChart:abscissa"]) == 1
+    freqs = np.asarray(bars["BarChart:abscissa"][0][0]["buffer"])
     assert freqs[-1] == 200.0 and len(values) == len(freqs)
     assert freqs[np.argmax(values)] == f_hz
     assert values.max() == pytest.approx(amplitudes[6], rel=1e-9)
