@@ -17,6 +17,9 @@ from drivers.canamp.traffic import FrameRecorder
 
 CMD, ACK = 0x101, 0x181
 EXCHANGE = ("AmpCommand", "AmpAck")
+#: Supervision times for tests that are not about them: wide enough for a loaded CI machine.
+RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
+           "ack_timeout_s": 0.2}
 
 
 def command(seq, cmd, channel, **payload):
@@ -54,7 +57,7 @@ def rig(bus_channel):
     rec = FrameRecorder("virtual", bus_channel)
     node = SimAmplifierNode(bus_channel, channels=2).start()
     amp = CanAmplifier.open(interface="virtual", channel=bus_channel, channels=["act1", "act2"],
-                            gain_v_per_v=20.0, limits_v=(-50.0, 150.0))
+                            gain_v_per_v=20.0, limits_v=(-50.0, 150.0), **RELAXED)
     yield rec, node, amp
     amp.close()
     node.stop()
@@ -86,7 +89,7 @@ def test_open_waits_for_heartbeat_and_status_then_sends_host_heartbeats(rig):
     rec, node, amp = rig
     first = rec.frames(0, ("HostHeartbeat",))[0]
     assert first[:2] == ("tx", 0x681)
-    assert first[2]["TimeoutMs"] == 250
+    assert first[2]["TimeoutMs"] == 1000
     heartbeats = rec.frames(0, ("NodeHeartbeat",))
     assert heartbeats and heartbeats[0][2]["Channels"] == 2
     assert rec.wait_for("HostHeartbeat", State=1)  # RUNNING once connected
@@ -113,6 +116,7 @@ def test_status_frames_precede_the_ack_of_a_state_change(rig):
     rec, node, amp = rig
     mark = rec.mark()
     amp.enable()
+    assert rec.wait_for("AmpAck", since=mark, Command=int(Command.ENABLE))
     frames = rec.frames(mark, ("AmpStatus", "AmpAck"))
     ack_at = next(i for i, f in enumerate(frames) if f[1] == ACK)
     before = {f[2]["Channel"]: f[2]["Enabled"] for f in frames[:ack_at]}
@@ -197,7 +201,8 @@ def test_a_node_with_more_channels_is_commanded_channel_by_channel(bus_channel):
     rec = FrameRecorder("virtual", bus_channel)
     with SimAmplifierNode(bus_channel, channels=4, node_id=7):
         amp = CanAmplifier.open(interface="virtual", channel=bus_channel, channels=["a", "b"],
-                                node_id=7, node_channels=[3, 1], limits_v=(-10.0, 10.0))
+                                node_id=7, node_channels=[3, 1], limits_v=(-10.0, 10.0),
+                                **RELAXED)
         mark = rec.mark()
         amp.enable()
         frames = exchanged(rec, mark, 4)
@@ -234,7 +239,7 @@ def test_open_amplifier_from_settings_with_a_simulated_node(bus_channel):
     amp = open_amplifier(
         {"backend": "canamp", "interface": "virtual", "channel": bus_channel,
          "simulate_node": True, "node_id": 4, "gain_v_per_v": [20.0, 30.0],
-         "limits_v": [-50.0, 150.0], "status_period_s": 0.01},
+         "limits_v": [-50.0, 150.0], "status_period_s": 0.01, **RELAXED},
         channels=["act1", "act2"],
     )
     try:
@@ -282,3 +287,16 @@ def test_status_reports_every_channel_with_its_age(rig):
     assert status.temperature_c.tolist()[1] == 47.0
     assert np.all(status.extra["status_age_s"] < 0.1)
     assert status.extra["node_id"] == 1 and status.extra["fault_reason"] is None
+
+
+def test_the_default_supervision_times_are_the_documented_ones(bus_channel):
+    rec = FrameRecorder("virtual", bus_channel)
+    with SimAmplifierNode(bus_channel, channels=1):
+        amp = CanAmplifier.open(interface="virtual", channel=bus_channel, channels=["act1"])
+        assert (amp.status_timeout_s, amp.heartbeat_period_s, amp.heartbeat_timeout_s,
+                amp.node_watchdog_s, amp.ack_timeout_s, amp.retries) == (0.1, 0.05, 0.25, 0.25,
+                                                                         0.05, 2)
+        assert rec.wait_for("HostHeartbeat", TimeoutMs=250)
+        assert amp.limits_v.tolist() == [[-200.0, 200.0]]  # default: gain 20 x +-10 V input
+        amp.close()
+    rec.stop()

@@ -18,6 +18,9 @@ from drivers.canamp.traffic import FrameRecorder
 
 CMD, ACK = 0x101, 0x181
 EXCHANGE = ("AmpCommand", "AmpAck")
+#: Supervision times other than the one a test is about: wide enough for a loaded CI machine.
+RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
+           "ack_timeout_s": 0.2}
 
 
 def wait_until(predicate, timeout_s: float = 1.0) -> bool:
@@ -41,7 +44,7 @@ class Rig:
         self.amp = CanAmplifier.open(
             interface="virtual", channel=self.channel, channels=["act1", "act2"],
             gain_v_per_v=20.0, limits_v=(-50.0, 150.0), on_fault=self.events.append,
-            **amp_options,
+            **{**RELAXED, **amp_options},
         )
 
     def close(self):
@@ -143,7 +146,7 @@ def test_an_output_trip_of_the_sim_power_stage_is_reported_over_can(make_rig, st
 
 
 def test_silent_status_for_100_ms_ends_the_run(make_rig):
-    rig = make_rig()
+    rig = make_rig(status_timeout_s=0.1)
     rig.amp.enable()
     stopped = time.monotonic()
     rig.node.stop_status()
@@ -156,7 +159,7 @@ def test_silent_status_for_100_ms_ends_the_run(make_rig):
 
 
 def test_a_lost_node_heartbeat_ends_the_run(make_rig):
-    rig = make_rig()
+    rig = make_rig(heartbeat_timeout_s=0.25)
     rig.amp.enable()
     rig.node.stop_heartbeat()
     rig.assert_safe(Fault.HEARTBEAT_LOST)
@@ -195,7 +198,7 @@ def test_acks_that_never_come_fail_loudly_and_leave_the_node_disabled(make_rig):
 
 
 def test_bus_off_ends_the_run_and_the_node_watchdog_disables_the_outputs(make_rig, stage):
-    rig = make_rig(stage=stage)
+    rig = make_rig(stage=stage, node_watchdog_s=0.25)
     rig.amp.enable()
     assert stage.enabled.all()
     rig.node.bus_off()
@@ -220,9 +223,9 @@ def test_a_latched_fault_at_open_raises_unless_cleared(make_rig):
     with SimAmplifierNode(channel, channels=1) as node:
         node.raise_fault(0, output_trip=True)
         with pytest.raises(FaultError, match="output trip"):
-            CanAmplifier.open(interface="virtual", channel=channel, channels=["act1"])
+            CanAmplifier.open(interface="virtual", channel=channel, channels=["act1"], **RELAXED)
         amp = CanAmplifier.open(interface="virtual", channel=channel, channels=["act1"],
-                                clear_faults_on_open=True)
+                                clear_faults_on_open=True, **RELAXED)
         amp.enable()
         assert node.enabled.all() and amp.status().ok
         amp.close()

@@ -13,6 +13,10 @@ from drivers.canamp import CanAmplifier, SimAmplifierNode, open_amplifier
 from drivers.canamp.protocol import Protocol, decode_any, frame_bits
 from drivers.canamp.traffic import TrafficLog, log_path_next_to, show, summarise
 
+#: Supervision times wide enough for a loaded CI machine (these tests are about the log).
+RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
+           "ack_timeout_s": 0.2}
+
 
 @pytest.mark.parametrize("fmt", ["blf", "asc"])
 def test_a_run_logged_next_to_the_run_file_decodes_back_frame_for_frame(tmp_path, fmt):
@@ -20,7 +24,7 @@ def test_a_run_logged_next_to_the_run_file_decodes_back_frame_for_frame(tmp_path
     run_file = tmp_path / "beam-0001.h5"
     with SimAmplifierNode(channel, channels=2) as node:
         amp = CanAmplifier.open(interface="virtual", channel=channel, channels=["act1", "act2"],
-                                limits_v=(-50.0, 150.0))
+                                limits_v=(-50.0, 150.0), **RELAXED)
         path = amp.log_traffic(run_file, fmt)
         assert path == tmp_path / f"beam-0001.can.{fmt}"
         amp.enable()
@@ -90,7 +94,7 @@ def test_summary_counts_frames_per_id_bus_off_and_foreign_frames(tmp_path):
 def test_open_amplifier_logs_next_to_the_run_path(tmp_path):
     channel = f"canamp-log2-{uuid.uuid4().hex}"
     amp = open_amplifier({"interface": "virtual", "channel": channel, "simulate_node": True,
-                          "log": "asc", "limits_v": [-10.0, 10.0]},
+                          "log": "asc", "limits_v": [-10.0, 10.0], **RELAXED},
                          channels=["act1"], run_path=tmp_path / "run.h5")
     amp.enable()
     time.sleep(0.12)  # more than two heartbeat periods of both sides
@@ -108,3 +112,16 @@ def test_bad_log_paths_and_formats_are_refused(tmp_path):
         TrafficLog(tmp_path / "run.txt")
     with pytest.raises(FileNotFoundError, match="no CAN traffic log"):
         summarise(tmp_path / "missing.can.blf")
+
+
+@pytest.mark.parametrize("fmt", ["blf", "asc"])
+def test_frames_from_a_bus_whose_channel_name_ends_in_digits_are_logged(tmp_path, fmt):
+    # python-can's writers turn a channel name's trailing digits into a channel number; a
+    # virtual channel "rig-4000000" would not fit BLF's 16-bit field
+    log = TrafficLog(tmp_path / f"x.can.{fmt}")
+    for name in ("rig-4000000", "can0", 3, None):
+        log.on_message_received(can.Message(arbitration_id=0x701, data=[1, 1, 2],
+                                            is_extended_id=False, channel=name))
+    log.stop()
+    assert log.error is None and log.frames == 4
+    assert summarise(log.path).frames == 4

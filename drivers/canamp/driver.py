@@ -637,6 +637,9 @@ class CanAmplifier(Amplifier):
                     break
                 self._trip(Fault.BUS_OFF, None, f"receiving failed: {exc}")
                 time.sleep(0.01)
+            except Exception as exc:  # noqa: BLE001 - supervision must outlive any bad frame
+                self._trip(Fault.COMMAND_FAILED, None,
+                           f"supervision failed on a received frame: {exc!r}")
             now = time.monotonic()
             if now >= next_heartbeat:
                 if self._heartbeat_on:
@@ -754,9 +757,10 @@ class CanAmplifier(Amplifier):
             self._fault_event = FaultEvent(time.time(), fault, channel, message)
             self._heartbeat_on = False
             self._ack_cond.notify_all()
-        self._fail_safe_thread = threading.Thread(target=self._fail_safe, name="canamp-failsafe",
-                                                  daemon=True)
-        self._fail_safe_thread.start()
+            self._fail_safe_thread = threading.Thread(
+                target=self._fail_safe, name="canamp-failsafe", daemon=True
+            )
+            self._fail_safe_thread.start()
 
     def _fail_safe(self) -> None:
         acknowledged = False
@@ -780,8 +784,9 @@ class CanAmplifier(Amplifier):
             self._fail_safe_done.set()
 
     def _shutdown(self) -> None:
-        self._closing = True
-        thread = self._fail_safe_thread
+        with self._lock:
+            self._closing = True
+            thread = self._fail_safe_thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=self._command_budget_s() + 1.0)
         self._closed = True

@@ -18,6 +18,7 @@ Example::
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from collections import Counter
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+from can.util import channel2int
 
 from drivers.canamp.protocol import FAULT_SIGNALS, Frame, decode_any, frame_bits
 
@@ -70,6 +72,7 @@ class TrafficLog(can.Listener):
         self._lock = threading.Lock()
         self._stopped = False
         self.frames = 0
+        self.error: Exception | None = None
 
     @classmethod
     def next_to(cls, path: str | Path, fmt: str = "blf") -> TrafficLog:
@@ -77,10 +80,21 @@ class TrafficLog(can.Listener):
         return cls(log_path_next_to(path, fmt), fmt)
 
     def on_message_received(self, msg: can.Message) -> None:
+        """Write ``msg``. Never raises: a writer that fails stops the log and keeps the error in
+        :attr:`error`, so that logging cannot stop the supervision that feeds it."""
+        number = channel2int(msg.channel)
+        if msg.channel is not None and (number is None or not 0 <= number < 0xFFFF):
+            msg = copy.copy(msg)  # a channel name the writer cannot store as a number
+            msg.channel = None
         with self._lock:
             if self._stopped:
                 return
-            self._writer.on_message_received(msg)
+            try:
+                self._writer.on_message_received(msg)
+            except Exception as exc:  # noqa: BLE001 - any writer failure ends the log, not the run
+                self.error = exc
+                self._stopped = True
+                return
             self.frames += 1
 
     def stop(self) -> None:
