@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg as la
 import scipy.sparse.linalg as spla
 
-from labrig.models import PZT5A, BeamPatch, beam, condense_sensors
+from labrig.models import PIC255, BeamPatch, beam, condense_sensors
 
 EULER_BERNOULLI_HZ = [7.353, 46.08, 129.0, 252.8, 417.9]  # PHYSICS.md, clamped-free
 
@@ -54,7 +54,7 @@ def test_mass_matrix_integrates_beam_and_patch_mass_exactly():
     u = np.zeros(m.structure.n_dof)
     u[0::2], u[1::2] = x**2, 2 * x
     steel = 7850 * 0.028 * 0.55e-3 * 0.25**5 / 5
-    patch = 7750 * 0.025 * 0.5e-3
+    patch = 7800 * 0.025 * 0.5e-3
     patches = sum(patch * ((p.x_start_m + p.length_m) ** 5 - p.x_start_m**5) / 5
                   for p in m.patches)
     assert u @ (m.M @ u) == pytest.approx(steel + patches, rel=1e-12)
@@ -68,15 +68,16 @@ def test_actuator_bends_the_beam_as_the_laminate_beam_theory_says():
     u = spla.spsolve(s.K.tocsc(), -s.K_ua.toarray()[:, 0] * v)  # sensor short-circuited
     E, b, h, L = 210e9, 0.028, 0.55e-3, 0.25
     bp, hp, x1, x2 = 0.025, 0.5e-3, 0.010, 0.060
-    ei = E * b * h**3 / 12 + 2 * PZT5A.youngs_modulus_pa * bp * ((h / 2 + hp) ** 3 - (h / 2) ** 3) / 3
-    moment = PZT5A.e31_beam_c_per_m2 * bp * (h / 2 + hp / 2) * v
+    Ep = PIC255.youngs_modulus_pa
+    ei = E * b * h**3 / 12 + 2 * Ep * bp * ((h / 2 + hp) ** 3 - (h / 2) ** 3) / 3
+    moment = PIC255.e31_beam_c_per_m2 * bp * (h / 2 + hp / 2) * v
     tip = moment / ei * ((L - x1) ** 2 - (L - x2) ** 2) / 2
     assert abs(u[-2]) == pytest.approx(abs(tip), rel=1e-9)
 
 
 def test_capacitance_is_eps33_star_times_area_over_thickness():
     caps = beam(n_elements=10).structure.capacitance_f
-    expected = PZT5A.eps33_beam_f_per_m * 0.050 * 0.025 / 0.5e-3
+    expected = PIC255.eps33_beam_f_per_m * 0.050 * 0.025 / 0.5e-3
     assert caps == pytest.approx({"act1": expected, "act2": expected, "sensor": expected})
     assert 25e-9 < expected < 45e-9
 
@@ -118,12 +119,14 @@ def test_static_correction_restores_the_low_frequency_gain():
     static = c.C @ spla.splu(c.K.tocsc()).solve(c.B_a) + c.D  # full-FEM DC gain (1, 2)
     plain = m.state_space(2)
     corrected = m.state_space(2, static_correction=True)
-    np.testing.assert_allclose(corrected.dcgain(), static, rtol=1e-9, atol=1e-9 * np.abs(static).max())
+    np.testing.assert_allclose(corrected.dcgain(), static, rtol=1e-9,
+                               atol=1e-9 * np.abs(static).max())
     err_plain = np.abs(plain.dcgain() - static)[0, 0] / np.abs(static[0, 0])
     assert err_plain > 0.005
     w = 2 * np.pi * 3.0  # below the first mode: the full FEM's (undamped) response
     ref = c.C @ spla.splu((c.K - w**2 * m.M).tocsc()).solve(c.B_a) + c.D
-    assert np.all(np.abs((corrected(1j * w) - ref).real) < 0.05 * np.abs((plain(1j * w) - ref).real))
+    err_corrected = np.abs((corrected(1j * w) - ref).real)
+    assert np.all(err_corrected < 0.05 * np.abs((plain(1j * w) - ref).real))
 
 
 def test_band_selection_and_damping_per_mode():

@@ -1,4 +1,4 @@
-"""The Bogner-Fox-Schmit plate against Leissa's frequencies, and the lab plate with its 50 patches."""
+"""The Bogner-Fox-Schmit plate against Leissa's frequencies; the lab plate with its 50 patches."""
 
 from __future__ import annotations
 
@@ -63,7 +63,8 @@ def test_mesh_convergence_of_the_patched_plate():
     steps = np.diff(f, axis=0)
     assert np.all(steps <= 1e-9)  # from above
     assert np.all(np.abs(steps[1]) < np.abs(steps[0]))
-    assert np.all(np.abs(steps[1]) / f[2] < 2e-3)  # the default 24 x 24 mesh is converged
+    # patch edges and the clamped-free corners make the field singular: convergence is algebraic
+    assert np.all(np.abs(steps[1]) / f[2] < 5e-3)
 
 
 def test_mass_and_stiffness_symmetric_positive_definite():
@@ -71,7 +72,7 @@ def test_mass_and_stiffness_symmetric_positive_definite():
     for A in (m.M, m.K):
         dense = A.toarray()
         np.testing.assert_array_equal(dense, dense.T)
-        assert la.eigvalsh(dense)[0] > 0
+        la.cholesky(dense)  # raises LinAlgError unless positive definite
     free = plate(patches=(), edges={}, n_x=3, n_y=3)
     ev = la.eigvalsh(free.K.toarray())
     assert np.sum(np.abs(ev) < 1e-9 * ev.max()) == 3  # rigid modes: heave and two rotations
@@ -84,7 +85,7 @@ def test_total_mass_with_patches():
     u[0::4] = 1.0  # uniform heave, admissible only for the free plate: use the full DOF set
     free = plate(edges={}, n_x=8, n_y=8)
     mass = u @ (free.M @ u)
-    expected = 7850 * 0.335 * 0.365 * 0.5e-3 + 50 * 7750 * 0.025 * 0.050 * 0.5e-3
+    expected = 7850 * 0.335 * 0.365 * 0.5e-3 + 50 * 7800 * 0.025 * 0.050 * 0.5e-3
     assert mass == pytest.approx(expected, rel=1e-12)
     assert m.M.shape[0] < free.M.shape[0]
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from labrig.models.piezo import PZT5A, PiezoMaterial
+from labrig.models.piezo import PIC255, PiezoMaterial
 from labrig.models.structure import PiezoModel, PiezoStructure
 
 
@@ -121,7 +121,7 @@ def beam(
     youngs_modulus_pa: float = 210e9,
     density_kg_m3: float = 7850.0,
     patches: Sequence[BeamPatch] | None = None,
-    material: PiezoMaterial = PZT5A,
+    material: PiezoMaterial = PIC255,
     n_elements: int = 50,
     n_frequencies: int = 10,
     damping_ratio: float | Sequence[float] = 0.01,
@@ -129,7 +129,8 @@ def beam(
     """The FEM of a clamped-free steel beam with piezo patches.
 
     Defaults are the lab beam (PHYSICS.md): 250 x 28 x 0.55 mm steel, E = 210 GPa, rho = 7850 kg/m3,
-    patches ``DEFAULT_BEAM_PATCHES`` of PZT-5A. ``patches=()`` gives the bare beam.
+    patches ``DEFAULT_BEAM_PATCHES`` of PIC255
+    (the patch material of calibrations/beam.toml). ``patches=()`` gives the bare beam.
 
     Args:
         n_elements: number of elements (at least; patch edges add nodes).

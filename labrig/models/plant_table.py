@@ -1,7 +1,7 @@
 """Build the plant of a rig from the ``[plant]`` table of its calibration file (``source = "fem"``).
 
 Sub-tables owned by the models part (every key optional unless stated; defaults are the lab rigs of
-PHYSICS.md and the PZT-5A data sheet):
+PHYSICS.md and the PIC255 data sheet):
 
 - ``[plant.structure]``: ``kind`` (required: "beam", "plate" or "ansys"). Beam: ``length_m``,
   ``width_m``, ``thickness_m``, ``youngs_modulus_pa``, ``density_kg_m3``, ``n_elements``. Plate:
@@ -12,7 +12,7 @@ PHYSICS.md and the PZT-5A data sheet):
 - ``[plant.patches]``: beam ``length_m``, ``width_m``, ``thickness_m``, ``act1_x_m``, ``act2_x_m``,
   ``sensor_x_m`` (near edge of each patch from the clamp); plate ``size_x_m``, ``size_y_m``,
   ``thickness_m``, ``columns``, ``rows``.
-- ``[plant.material]``: ``preset`` ("PZT-5A" or "PIC255"), and any of ``d31_m_per_v``,
+- ``[plant.material]``: ``preset`` ("PIC255", the default, or "PZT-5A"), and any of ``d31_m_per_v``,
   ``s11e_m2_per_n``, ``s12e_m2_per_n``, ``eps33t_rel``, ``density_kg_m3`` overriding it.
 - ``[plant.reduction]``: ``n_modes`` or ``band_hz = [low, high]``, ``damping_ratio`` (a number or
   one per mode), ``static_correction`` (bool).
@@ -32,7 +32,7 @@ import control
 from labrig.errors import ConfigError
 from labrig.models.ansys import import_ansys
 from labrig.models.beam import BeamPatch, beam
-from labrig.models.piezo import MATERIALS, PZT5A, PiezoMaterial
+from labrig.models.piezo import MATERIALS, PIC255, PiezoMaterial
 from labrig.models.plate import EDGES, SUPPORTS, grid_patches, plate
 from labrig.models.structure import PiezoModel
 
@@ -76,7 +76,7 @@ class _Table:
 
 
 def _material(table: _Table) -> PiezoMaterial:
-    preset = table.data.get("preset", PZT5A.name)
+    preset = table.data.get("preset", PIC255.name)
     if preset not in MATERIALS:
         raise ConfigError(table.path, f"{table.name}.preset", f"one of {sorted(MATERIALS)}", preset)
     base = MATERIALS[preset]

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.polynomial import polynomial as P
 
-from labrig.models.piezo import PZT5A, PiezoMaterial
+from labrig.models.piezo import PIC255, PiezoMaterial
 from labrig.models.structure import PiezoModel, PiezoStructure
 
 EDGES = ("x0", "x1", "y0", "y1")
@@ -219,7 +219,7 @@ def plate(
     density_kg_m3: float = 7850.0,
     edges: Mapping[str, str] | None = None,
     patches: Sequence[PlatePatch] | None = None,
-    material: PiezoMaterial = PZT5A,
+    material: PiezoMaterial = PIC255,
     n_x: int = 24,
     n_y: int = 24,
     n_frequencies: int = 10,
@@ -229,9 +229,9 @@ def plate(
 
     Defaults: the lab plate as modelled here, 0.335 m along the clamp (x) by 0.365 m from the clamp
     (edge y0) to the free edge, 0.5 mm steel (E = 210 GPa, nu = 0.3, rho = 7850 kg/m3), free on the
-    other three edges, with ``grid_patches``: 25 PZT-5A actuators of the beam's size, 25 x 50 x
+    other three edges, with ``grid_patches``: 25 PIC255 actuators of the beam's size, 25 x 50 x
     0.5 mm with the long side from the clamp to the free edge, on top, and 25 collocated sensors
-    below. Its first four modes, 3.630, 10.41, 22.44, 31.36 Hz (mesh 24 x 24), are within 1.3 % of
+    below. Its first four modes, 3.637, 10.44, 22.48, 31.40 Hz (mesh 24 x 24), are within 1.4 % of
     the lab's 3.589, 10.533, 22.293, 31.01 Hz; the fit is not unique (f scales as h / L^2).
 
     Args:
