@@ -52,6 +52,9 @@ EVENT_DTYPE = np.dtype(
         ("message", h5py.string_dtype("utf-8", MESSAGE_BYTES)),
     ]
 )
+# SWMR needs the HDF5 1.10 file format; capping it there keeps files readable by every HDF5 1.10+
+# library (MATLAB, HDFView, h5dump) instead of only by the 2.0 library writing them.
+FILE_FORMAT = ("v110", "v110")
 _CHUNK_TARGET_BYTES = 512 * 1024
 _EVENT_CHUNK_ROWS = 64
 
@@ -183,7 +186,8 @@ class RunWriter:
         self._closed = False
         self._dirty = False
         self._events_written = 0
-        self._file = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=8 * 1024 * 1024)
+        self._file = h5py.File(self.path, "w", libver=FILE_FORMAT,
+                               rdcc_nbytes=8 * 1024 * 1024)
         root = self._file.attrs
         root["schema"] = SCHEMA
         base = {
