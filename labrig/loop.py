@@ -210,12 +210,12 @@ def run_loop(
                 rig.time_s = t0 + done / rate
                 t_block = t0 + k_block / rate
                 rig.write_streams(stream_names, sensors[k_block:done], commands[k_block:done])
+                k_block = done
                 if block_clamps.any():
                     rig.report_clamps(block_clamps, t_block)
                     clamp_counts += block_clamps
                     block_clamps[:] = 0
-                rig.check_safety(reader, t_block)
-                k_block = done
+                rig.check_safety(reader, rig.time_s)
                 if progress is not None:
                     progress(done, n_samples)
         late = int(rig.daq.late_samples)

@@ -435,11 +435,10 @@ class Rig:
                     writer.write(daq_v[stop:ahead])
                 reader.read_into(sensors[done:stop])
                 sensors[done:stop] *= scale
-                t_block = t0 + done / rate
                 self.write_streams(stream_names, sensors[done:stop], commands[done:stop])
                 done = stop
                 self.time_s = t0 + done / rate
-                self.check_safety(reader, t_block)
+                self.check_safety(reader, self.time_s)
                 if progress is not None:
                     progress(done, n_samples)
             late = int(self.daq.late_samples)
