@@ -1,0 +1,133 @@
+"""Fast filtering by a discrete state equation through its eigen-decomposition.
+
+``x(k+1) = F x(k) + f(k)`` is diagonalised, ``F = W diag(lam) W^-1``; each complex mode is then a
+first-order recursion run by ``scipy.signal.lfilter`` (compiled), and only one eigenvalue of each
+conjugate pair is filtered. This gives simulations and the sensitivities needed by the subspace
+regression and by PEM in O(n_samples * n_states) per signal, with no Python loop over samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+
+class ModalFilter:
+    """State equation ``x(k+1) = F x(k) + f(k)`` observed through ``C`` (ny x nx).
+
+    Example:
+        >>> mf = ModalFilter(np.array([[0.5]]), np.array([[1.0]]))
+        >>> mf.states(np.ones((3, 1)), np.zeros(1))[:, 0].tolist()
+        [0.0, 1.0, 1.5]
+    """
+
+    def __init__(self, F: np.ndarray, C: np.ndarray):
+        lam, W = np.linalg.eig(F)
+        if not np.all(np.isfinite(lam)):
+            raise np.linalg.LinAlgError("the state matrix has non-finite eigenvalues")
+        cond = np.linalg.cond(W)
+        if not np.isfinite(cond) or cond > 1e10:
+            raise np.linalg.LinAlgError(f"the state matrix is close to defective (cond {cond:.2g})")
+        winv = np.linalg.inv(W)
+        keep = lam.imag >= 0
+        factor = np.where(lam[keep].imag > 0, 2.0, 1.0)
+        self.lam = lam[keep]
+        self.right = W[:, keep] * factor  # nx x nk: x = Re(right @ z)
+        self.left = winv[keep]  # nk x nx: z = left @ x
+        self.c_right = np.asarray(C, dtype=float) @ self.right  # ny x nk
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(self.lam))) if self.lam.size else 0.0
+
+    def _filter_modes(self, g: np.ndarray) -> np.ndarray:
+        """z_l(k) = sum_{i<k} lam_l^(k-1-i) g_l(i) for an (N, nk) complex forcing g."""
+        z = np.empty_like(g, dtype=complex)
+        for idx, lam in enumerate(self.lam):
+            z[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], g[:, idx])
+        return z
+
+    def _powers(self, n: int) -> np.ndarray:
+        """(n, nk) array of lam_l ** k, k = 0..n-1."""
+        k = np.arange(n)[:, None]
+        with np.errstate(under="ignore"):
+            return self.lam[None, :] ** k
+
+    def states(self, forcing: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """(N, nx) real states for an (N, nx) forcing f and initial state x0."""
+        g = forcing @ self.left.T
+        z = self._filter_modes(g) + self._powers(forcing.shape[0]) * (self.left @ x0)[None, :]
+        return np.real(z @ self.right.T)
+
+    def responses(self, s: np.ndarray) -> np.ndarray:
+        """(ny, N, nx): output ``C x`` for ``x(k+1) = F x(k) + e_m s(k)``, x(0) = 0, per m."""
+        n = s.shape[0]
+        phi = np.empty((n, self.lam.size), dtype=complex)
+        for idx, lam in enumerate(self.lam):
+            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], s.astype(complex))
+        return self._project(phi)
+
+    def initial_responses(self, n: int) -> np.ndarray:
+        """(ny, N, nx): output ``C F^k e_m``, the free response from x(0) = e_m."""
+        return self._project(self._powers(n))
+
+    def _project(self, phi: np.ndarray) -> np.ndarray:
+        ny = self.c_right.shape[0]
+        out = np.empty((ny, phi.shape[0], self.left.shape[1]))
+        pr, pi = phi.real, phi.imag
+        for o in range(ny):
+            m = self.c_right[o][:, None] * self.left
+            out[o] = pr @ m.real - pi @ m.imag
+        return out
+
+
+def simulate(A, B, C, D, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+    """(N, ny) output of ``x+ = A x + B u, y = C x + D u`` for (N, nu) inputs ``u``.
+
+    Example:
+        >>> simulate(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1)),
+        ...          np.ones((3, 1)))[:, 0].tolist()
+        [0.0, 1.0, 1.5]
+    """
+    A = np.atleast_2d(A)
+    x0 = np.zeros(A.shape[0]) if x0 is None else np.asarray(x0, dtype=float)
+    if A.shape[0] == 0:
+        return u @ np.asarray(D).T
+    x = ModalFilter(A, C).states(u @ np.asarray(B).T, x0)
+    return x @ np.asarray(C).T + u @ np.asarray(D).T
+
+
+def regress_bdx0(A, C, u: np.ndarray, y: np.ndarray, *, feedthrough: bool = True,
+                 estimate_x0: bool = True):
+    """Least-squares B, D and x0 for fixed A, C: minimises the simulation error of ``y``.
+
+    The output is linear in (B, D, x0) given (A, C), so this is one linear least-squares problem;
+    its regressors are filtered inputs (Verhaegen & Verdult, 2007, "Filtering and System
+    Identification", section 9.2.4). Returns (B (nx x nu), D (ny x nu), x0 (nx,)).
+    """
+    n, nu = u.shape
+    ny = y.shape[1]
+    nx = A.shape[0]
+    mf = ModalFilter(A, C)
+    cols = []
+    for j in range(nu):
+        cols.append(mf.responses(u[:, j]))  # (ny, N, nx) for B[:, j]
+    blocks = [np.concatenate(cols, axis=2)]  # (ny, N, nx*nu), column index j*nx + m
+    if feedthrough:
+        dcols = np.zeros((ny, n, ny * nu))
+        for o in range(ny):
+            dcols[o][:, o * nu:(o + 1) * nu] = u
+        blocks.append(dcols)
+    if estimate_x0:
+        blocks.append(mf.initial_responses(n))
+    phi = np.concatenate(blocks, axis=2)
+    theta = np.linalg.lstsq(phi.transpose(1, 0, 2).reshape(n * ny, -1), y.reshape(-1),
+                            rcond=None)[0]
+    B = theta[: nx * nu].reshape(nu, nx).T
+    pos = nx * nu
+    D = np.zeros((ny, nu))
+    if feedthrough:
+        D = theta[pos: pos + ny * nu].reshape(ny, nu)
+        pos += ny * nu
+    x0 = theta[pos: pos + nx] if estimate_x0 else np.zeros(nx)
+    return B, D, x0
