@@ -803,7 +803,7 @@ def test_output_values_beyond_the_range_are_clipped_and_nan_refused(driver, cloc
     np.testing.assert_array_equal(driver.writes[-1][1], [[5.0], [-10.0]])
     assert ao.clipped_samples == 2
     n_calls = len(driver.calls)
-    with pytest.raises(ValueError, match=r"output 'act2' has values that are not numbers"):
+    with pytest.raises(ValueError, match=r"output 'act2' is not a number \(NaN\)"):
         ao.write_sample(np.array([0.0, np.nan]))
     with pytest.raises(ValueError, match=r"values must be shaped \(2,\)"):
         ao.write_sample(np.zeros(3))

@@ -98,8 +98,9 @@ class NidaqAnalogInput(AnalogInput):
         self.sample_rate_hz = session.timing.sample_rate_hz
         self._low = np.array([c.low_v for c in chans])
         self._high = np.array([c.high_v for c in chans])
-        self._over = np.zeros(len(chans), dtype=bool)
-        self._hit = np.zeros(len(chans), dtype=bool)
+        # The extremes seen since clear_over_range: two ufunc calls per sample on the hot path.
+        self._seen_max = np.full(len(chans), -np.inf)
+        self._seen_min = np.full(len(chans), np.inf)
         self._ch_max = np.zeros(len(chans))
         self._ch_min = np.zeros(len(chans))
         self._sample = np.zeros(len(chans))
@@ -142,10 +143,10 @@ class NidaqAnalogInput(AnalogInput):
         Example: ``y = ai.read_sample()`` in a single-point control loop.
         """
         s = self._session
-        s.require_reader()
-        if s.timing.mode is not TimingMode.SINGLE_POINT:
+        if s.wait_ai is None:
+            s.require_reader()
             raise DriverError("read_sample() needs SINGLE_POINT timing")
-        s.wait_for_tick(s.ai_task, self._daq)
+        s.wait_for_tick(s.wait_ai, self._daq)
         for _attempt in range(2):
             try:
                 s.reader.read_one_sample(self._sample, s.settings.timeout_s)
@@ -157,27 +158,28 @@ class NidaqAnalogInput(AnalogInput):
                 if getattr(exc, "samps_per_chan_read", 0) >= 1:
                     break
         s.feed_watchdog(self._daq)
-        self._track_range(self._sample[:, None])
-        return self._sample.copy()
+        sample = self._sample
+        np.maximum(self._seen_max, sample, out=self._seen_max)
+        np.minimum(self._seen_min, sample, out=self._seen_min)
+        return sample.copy()
 
     @property
     def over_range(self) -> np.ndarray:
         """Per channel: whether a sample since :meth:`clear_over_range` reached its range limit."""
-        return self._over.copy()
+        return (self._seen_max >= self._high) | (self._seen_min <= self._low)
 
     def clear_over_range(self) -> None:
         """Reset the over-range flags."""
-        self._over[:] = False
+        self._seen_max[:] = -np.inf
+        self._seen_min[:] = np.inf
 
     def _track_range(self, block: np.ndarray) -> None:
         if block.shape[1] == 0:
             return
-        np.max(block, axis=1, out=self._ch_max)
-        np.min(block, axis=1, out=self._ch_min)
-        np.greater_equal(self._ch_max, self._high, out=self._hit)
-        self._over |= self._hit
-        np.less_equal(self._ch_min, self._low, out=self._hit)
-        self._over |= self._hit
+        np.maximum.reduce(block, axis=1, out=self._ch_max)
+        np.minimum.reduce(block, axis=1, out=self._ch_min)
+        np.maximum(self._seen_max, self._ch_max, out=self._seen_max)
+        np.minimum(self._seen_min, self._ch_min, out=self._seen_min)
 
 
 class NidaqAnalogOutput(AnalogOutput):
@@ -195,6 +197,8 @@ class NidaqAnalogOutput(AnalogOutput):
         self._ch_max = np.zeros(len(chans))
         self._ch_min = np.zeros(len(chans))
         self._sample = np.zeros(len(chans))
+        self._changed = np.zeros(len(chans), dtype=bool)
+        self._shape = (len(chans),)
         self.clipped_samples = 0
         """Output values clipped into their channel's range so far (as a DAC saturates)."""
 
@@ -251,15 +255,24 @@ class NidaqAnalogOutput(AnalogOutput):
         """
         s = self._session
         s.require_writer()
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != (len(self.channels),):
+        if type(values) is not np.ndarray or values.dtype != np.float64:
+            values = np.asarray(values, dtype=np.float64)
+        if values.shape != self._shape:
             raise ValueError(f"values must be shaped ({len(self.channels)},), got {values.shape}")
         if s.timing.mode is not TimingMode.SINGLE_POINT:
             raise DriverError("write_sample() needs SINGLE_POINT timing")
-        np.copyto(self._sample, values)
-        self._condition(self._sample[:, None], "values")
-        if s.reader is None:  # no inputs pace the loop: the outputs' own clock does
-            s.wait_for_tick(s.ao_task, self._daq)
+        sample, changed = self._sample, self._changed
+        np.minimum(values, self._high, out=sample)
+        np.maximum(sample, self._low, out=sample)
+        np.not_equal(sample, values, out=changed)  # clipped, or NaN (NaN != NaN)
+        if changed.any():
+            if np.isnan(values).any():
+                i = int(np.flatnonzero(np.isnan(values))[0])
+                raise ValueError(f"values: output {self.channels[i]!r} is not a number (NaN); "
+                                 "nothing was written")
+            self.clipped_samples += int(np.count_nonzero(changed))
+        if s.wait_ao is not None:  # no inputs pace the loop: the outputs' own clock does
+            s.wait_for_tick(s.wait_ao, self._daq)
         try:
             s.writer.write_one_sample(self._sample, s.settings.timeout_s)
         except DaqError as exc:
@@ -270,8 +283,8 @@ class NidaqAnalogOutput(AnalogOutput):
 
     def _condition(self, view: np.ndarray, what: str) -> None:
         """Refuse NaN and clip ``view`` (``(channels, n)``, in place) into the channel ranges."""
-        np.max(view, axis=1, out=self._ch_max)
-        np.min(view, axis=1, out=self._ch_min)
+        np.maximum.reduce(view, axis=1, out=self._ch_max)
+        np.minimum.reduce(view, axis=1, out=self._ch_min)
         if np.isnan(self._ch_max).any():
             i = int(np.flatnonzero(np.isnan(self._ch_max))[0])
             raise ValueError(f"{what}: output {self.channels[i]!r} has values that are not "
@@ -305,6 +318,8 @@ class _Session:
         self.reader: AnalogMultiChannelReader | None = None
         self.writer: AnalogMultiChannelWriter | None = None
         self.zero_writer: AnalogMultiChannelWriter | None = None
+        self.wait_ai: Callable[[], bool] | None = None
+        self.wait_ao: Callable[[], bool] | None = None
         rate = timing.sample_rate_hz
         if timing.mode is TimingMode.FINITE:
             self.buffer_samples = int(timing.samples_per_channel)
@@ -337,6 +352,8 @@ class _Session:
                 samps_per_chan=self.buffer_samples)
             self.reader = AnalogMultiChannelReader(self.ai_task.in_stream)
             self.reader.verify_array_shape = False
+            if t.mode is TimingMode.SINGLE_POINT:
+                self.wait_ai = lateness.waiter(self.ai_task, self.settings.timeout_s)
         if not self.outputs:
             return
         self.ao_task = Task()
@@ -355,6 +372,8 @@ class _Session:
             self.ao_task.out_stream.regen_mode = RegenerationMode.DONT_ALLOW_REGENERATION
         self.writer = AnalogMultiChannelWriter(self.ao_task.out_stream, auto_start=False)
         self.writer.verify_array_shape = False
+        if t.mode is TimingMode.SINGLE_POINT and not self.inputs:
+            self.wait_ao = lateness.waiter(self.ao_task, self.settings.timeout_s)
         self.zero_task = Task()
         for c in self.outputs:
             self.zero_task.ao_channels.add_ao_voltage_chan(c.physical, min_val=c.low_v,
@@ -412,10 +431,11 @@ class _Session:
         self._staged += n
         return n
 
-    def wait_for_tick(self, task: Task, daq: NidaqDaq) -> None:
-        """Wait for the next single-point clock tick of ``task``, counting it if it was late."""
+    def wait_for_tick(self, wait: Callable[[], bool], daq: NidaqDaq) -> None:
+        """Wait for the next single-point clock tick with ``wait`` (a :func:`lateness.waiter`),
+        counting it if it was late."""
         try:
-            if lateness.wait_for_next_sample_clock(task, self.settings.timeout_s):
+            if wait():
                 self.late += 1
         except DaqError as exc:
             if exc.error_code not in LATE_READ_CODES:
@@ -423,9 +443,10 @@ class _Session:
             self.late += 1
 
     def feed_watchdog(self, daq: NidaqDaq) -> None:
-        if self.watchdog is not None and self.watchdog.running:
+        wd = self.watchdog
+        if wd is not None and wd.running and wd.clock() >= wd.feed_due:
             try:
-                self.watchdog.feed()
+                wd.feed()
             except DaqError as exc:
                 daq._fail(exc, "feeding the watchdog")
 
@@ -503,6 +524,7 @@ class _Session:
                 _attempt(task.close, errors)
         self.ai_task = self.ao_task = self.zero_task = self.watchdog = None
         self.reader = self.writer = self.zero_writer = None
+        self.wait_ai = self.wait_ao = None
         return errors
 
 

@@ -11,6 +11,7 @@ nidaqmx's own error checking. An interpreter that has the method (a later nidaqm
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable
 from typing import Any
 
 from drivers.base import DriverError
@@ -28,28 +29,39 @@ def supported(interpreter: Any) -> bool:
     return isinstance(interpreter, LibraryInterpreter)
 
 
-def wait_for_next_sample_clock(task: Any, timeout_s: float) -> bool:
-    """Wait for the next sample clock tick of the hardware-timed single-point ``task`` (a
-    ``nidaqmx.Task``); returns DAQmx's ``isLate``: whether the loop had already missed a tick.
+def waiter(task: Any, timeout_s: float) -> Callable[[], bool]:
+    """A function that waits for the next sample clock tick of the hardware-timed single-point
+    ``task`` (a ``nidaqmx.Task``) and returns DAQmx's ``isLate``: whether the loop had already
+    missed a tick. Everything but the call itself is looked up once, here.
 
     DAQmx also reports a missed tick as error -209802/-209803 unless late errors are converted to
     warnings; nidaqmx raises those as ``DaqError``. Example::
 
-        late = wait_for_next_sample_clock(ai_task, timeout_s=1.0)
+        wait = waiter(ai_task, timeout_s=1.0)
+        late = wait()
     """
     interpreter = task._interpreter
+    handle = task._handle
     method = getattr(interpreter, "wait_for_next_sample_clock", None)
     if callable(method):
-        return bool(method(task._handle, timeout_s))
+        return lambda: bool(method(handle, timeout_s))
     if not supported(interpreter):
         raise DriverError(
             "hardware-timed single point needs DAQmx Wait For Next Sample Clock, which this "
             f"nidaqmx interpreter ({type(interpreter).__name__}) does not offer"
         )
-    return _library_wait(interpreter, task._handle, timeout_s)
+    return _library_waiter(interpreter, handle, timeout_s)
 
 
-def _library_wait(interpreter: Any, handle: Any, timeout_s: float) -> bool:
+def wait_for_next_sample_clock(task: Any, timeout_s: float) -> bool:
+    """Wait once for the next tick of ``task``; see :func:`waiter`.
+
+    Example: ``late = wait_for_next_sample_clock(ai_task, 1.0)``.
+    """
+    return waiter(task, timeout_s)()
+
+
+def _library_waiter(interpreter: Any, handle: Any, timeout_s: float) -> Callable[[], bool]:
     # int32 DAQmxWaitForNextSampleClock(TaskHandle taskHandle, float64 timeout, bool32 *isLate)
     from nidaqmx._lib import c_bool32, lib_importer
 
@@ -60,6 +72,11 @@ def _library_wait(interpreter: Any, handle: Any, timeout_s: float) -> bool:
                 c_func.argtypes = [lib_importer.task_handle, ctypes.c_double,
                                    ctypes.POINTER(c_bool32)]
     is_late = c_bool32()
-    error_code = c_func(handle, timeout_s, ctypes.byref(is_late))
-    interpreter.check_for_error(error_code)
-    return bool(is_late.value)
+    is_late_ref = ctypes.byref(is_late)
+    check = interpreter.check_for_error
+
+    def wait() -> bool:
+        check(c_func(handle, timeout_s, is_late_ref))
+        return bool(is_late.value)
+
+    return wait

@@ -38,9 +38,11 @@ class OutputWatchdog:
         self.device = device
         self.channels = tuple(channels)
         self.timeout_s = float(timeout_s)
-        self._clock = clock
+        self.clock = clock
         self._feed_interval_s = self.timeout_s / 4.0
-        self._last_feed = 0.0
+        self.feed_due = 0.0
+        """The ``clock`` time from which :meth:`feed` resets the timer (callers may test it first,
+        to skip a call)."""
         self.running = False
         try:
             self._task = WatchdogTask(device, timeout=self.timeout_s)
@@ -64,14 +66,14 @@ class OutputWatchdog:
         """Start the timer (before the outputs start, so their first sample is guarded)."""
         self._task.start()
         self.running = True
-        self._last_feed = self._clock()
+        self.feed_due = self.clock() + self._feed_interval_s
 
     def feed(self) -> None:
         """Reset the timer if a quarter of the timeout has passed since the last reset."""
-        now = self._clock()
-        if now - self._last_feed >= self._feed_interval_s:
+        now = self.clock()
+        if now >= self.feed_due:
             self._task.reset_timer()
-            self._last_feed = now
+            self.feed_due = now + self._feed_interval_s
 
     @property
     def expired(self) -> bool:
