@@ -101,3 +101,18 @@ def test_bad_tables_name_file_and_key(tmp_path, table, key, expected):
         plant_from_calibration(table, path)
     text = str(info.value)
     assert text.startswith(str(path)) and key in text and expected in text
+
+
+@pytest.mark.parametrize(("rig", "first_hz"), [("beam", [9.960, 52.43]), ("plate", [3.637, 10.44])])
+def test_shipped_calibrations_build_plants_the_rig_can_use(rig, first_hz):
+    from pathlib import Path
+
+    from labrig.calibration import load_calibration
+
+    path = Path(__file__).resolve().parents[1] / "calibrations" / f"{rig}.toml"
+    cal = load_calibration(path)
+    sys = plant_from_calibration(cal.plant.table, cal.path)
+    assert sys.input_labels == list(cal.actuators)
+    assert sys.output_labels == list(cal.sensors)
+    wn = np.sort(np.abs(sys.poles()))[::2] / (2 * np.pi)
+    np.testing.assert_allclose(wn[:2], first_hz, rtol=1e-3)
