@@ -6,16 +6,21 @@ sample written and a sample read share a tick. Three timing modes map onto DAQmx
 
 - ``FINITE``: a finite buffered record; the output record is written before :meth:`start`.
 - ``CONTINUOUS``: buffered streams; output regeneration is off, so a stalled program makes the
-  generation stop (and the watchdog zero the outputs) instead of replaying old samples.
+  generation stop (and the watchdog zero the outputs) instead of replaying old samples. DAQmx
+  cannot start a generation on an empty buffer, so a start with nothing written yet launches the
+  tasks at the first write (or read): output sample ``k`` still shares tick ``k`` with input
+  sample ``k``, as in :mod:`drivers.sim`.
 - ``SINGLE_POINT``: hardware-timed single point for a control loop. Each read first waits for the
   next tick with DAQmx Wait For Next Sample Clock (:mod:`drivers.nidaq.lateness`); a tick the loop
   had already missed, and a read or write DAQmx reports as late, count in
   :attr:`NidaqDaq.late_samples`.
 
 Samples move through nidaqmx's stream readers and writers into buffers allocated at
-:meth:`NidaqDaq.configure`. Every way out (stop, close, an error in any DAQmx call, the interpreter
-exiting) stops the tasks and writes 0 V to every output through an on-demand task; a DAQmx
-watchdog timer covers the ways out no Python code sees.
+:meth:`NidaqDaq.configure`. Output values beyond a channel's range are clipped into it (and
+counted), as a DAC saturates; NaN is refused before anything reaches DAQmx. Every way out (stop,
+close, an error in any DAQmx call, the interpreter exiting) stops the tasks and writes 0 V to
+every output through an on-demand task; a DAQmx watchdog timer covers the ways out no Python code
+sees.
 """
 
 from __future__ import annotations
