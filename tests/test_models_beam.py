@@ -147,3 +147,9 @@ def test_bad_arguments_are_named():
         beam(n_elements=10).state_space(3, damping_ratio=[0.01, 0.02])
     with pytest.raises(ValueError, match="force position"):
         beam(n_elements=10).state_space(3, forces={"f": 0.3})
+
+
+def test_overlapping_patches_on_one_face_are_refused():
+    with pytest.raises(ValueError, match="overlap on the top face"):
+        beam(patches=(BeamPatch("a", "actuator", 0.01), BeamPatch("b", "actuator", 0.05)))
+    beam(patches=(BeamPatch("a", "actuator", 0.01), BeamPatch("b", "sensor", 0.01, face="bottom")))

@@ -144,3 +144,9 @@ def test_bad_arguments_are_named():
         plate(patches=(PlatePatch("a", "actuator", 0.33, 0.1),))
     with pytest.raises(ValueError, match="poisson_ratio"):
         plate(poisson_ratio=0.7)
+
+
+def test_overlapping_patches_on_one_face_are_refused():
+    with pytest.raises(ValueError, match="overlap on the top face"):
+        plate(patches=(PlatePatch("a", "actuator", 0.1, 0.1),
+                       PlatePatch("b", "actuator", 0.11, 0.1)))

@@ -155,7 +155,12 @@ def beam(
     names = [p.name for p in patches]
     if len(set(names)) != len(names):
         raise ValueError(f"beam: patch names must be unique, got {names}")
-    for p in patches:
+    for k, p in enumerate(patches):
+        for q in patches[:k]:
+            if q.face == p.face and (p.x_start_m < q.x_start_m + q.length_m - 1e-12
+                                     and q.x_start_m < p.x_start_m + p.length_m - 1e-12):
+                raise ValueError(f"beam: patches {q.name!r} and {p.name!r} overlap on the "
+                                 f"{p.face} face")
         if p.x_start_m + p.length_m > length_m + 1e-12:
             raise ValueError(f"beam: patch {p.name!r} runs past the free end")
         if p.width_m > width_m + 1e-12:

@@ -267,8 +267,14 @@ def plate(
     names = [p.name for p in patches]
     if len(set(names)) != len(names):
         raise ValueError(f"plate: patch names must be unique, got {names}")
-    for p in patches:
+    for k, p in enumerate(patches):
         x0, x1, y0, y1 = p.bounds
+        for q in patches[:k]:
+            a0, a1, b0, b1 = q.bounds
+            if q.face == p.face and x0 < a1 - 1e-12 and a0 < x1 - 1e-12 and (
+                    y0 < b1 - 1e-12 and b0 < y1 - 1e-12):
+                raise ValueError(f"plate: patches {q.name!r} and {p.name!r} overlap on the "
+                                 f"{p.face} face")
         if x0 < -1e-12 or y0 < -1e-12 or x1 > size_x_m + 1e-12 or y1 > size_y_m + 1e-12:
             raise ValueError(f"plate: patch {p.name!r} lies partly outside the plate")
 

@@ -41,7 +41,9 @@ class PiezoStructure:
         actuators: names of the actuator electrodes (input names), length n_a.
         sensors: names of the sensor electrodes (output names), length n_s.
         dof_node: node number of each structural DOF (n,).
-        dof_label: label of each structural DOF (n,), e.g. "UZ", "ROTY".
+        dof_label: label of each structural DOF (n,), e.g. "UZ", "ROTY". Our beam and plate use
+            UZ for w, ROTY for dw/dx, ROTX for dw/dy and WXY for d2w/dxdy: slopes, so ROTY has the
+            opposite sign of ANSYS's right-hand rotation; the ANSYS import does not depend on it.
 
     Example:
         >>> from labrig.models import beam
