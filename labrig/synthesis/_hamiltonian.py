@@ -286,6 +286,37 @@ class Hamiltonian:
         return w / math.sqrt(w @ w)
 
 
+def dense_hamiltonian(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float
+) -> np.ndarray:
+    """The 2n x 2n Hamiltonian at level ``gamma`` assembled directly (numpy only: small n).
+
+    Example::
+
+        >>> import numpy as np
+        >>> H = dense_hamiltonian(np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]),
+        ...                       np.zeros((1, 1)), 2.0)
+        >>> np.sort(np.linalg.eigvals(H).real).round(4).tolist()   # +-sqrt(1 - 1/4)
+        [-0.866, 0.866]
+    """
+    n = A.shape[0]
+    H = np.empty((2 * n, 2 * n))
+    if D.any():
+        Rinv = np.linalg.inv(gamma * gamma * np.eye(D.shape[1]) - D.T @ D)
+        BR = B @ Rinv
+        F = A + BR @ (D.T @ C)
+        H[:n, :n] = F
+        H[:n, n:] = BR @ B.T
+        H[n:, :n] = -(C.T @ (np.eye(D.shape[0]) + D @ Rinv @ D.T) @ C)
+        H[n:, n:] = -F.T
+    else:
+        H[:n, :n] = A
+        H[:n, n:] = (B / (gamma * gamma)) @ B.T
+        H[n:, :n] = -(C.T @ C)
+        H[n:, n:] = -A.T
+    return H
+
+
 def imaginary_axis_frequencies(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float,
     min_pole_magnitude: float, rtol: float = 1e-6, method: str = "auto",
@@ -299,15 +330,16 @@ def imaginary_axis_frequencies(
     enough); ``rtol`` the relative distance to the axis below which an eigenvalue is flagged;
     ``method`` ``"dense"``, ``"squared"`` or ``"auto"``.
     """
-    ham = Hamiltonian(A, B, C, D, gamma)
     n = A.shape[0]
+    if method == "dense" or (method == "auto" and n < ARNOLDI_MIN_STATES):
+        lam = np.linalg.eigvals(dense_hamiltonian(A, B, C, D, gamma))
+        mag = np.abs(lam)
+        near = np.abs(lam.real) <= rtol * mag + 1e3 * _EPS * float(mag.max())
+        return np.unique(np.abs(lam.imag[near]))
+    ham = Hamiltonian(A, B, C, D, gamma)
     hnorm = ham.norm_estimate()
-    if method == "auto":
-        spread = hnorm / max(min_pole_magnitude, 1e-300)
-        squared = n >= ARNOLDI_MIN_STATES and spread <= ARNOLDI_MAX_SPREAD
-    else:
-        squared = method == "squared"
-    if squared:
+    spread = hnorm / max(min_pole_magnitude, 1e-300)
+    if method == "squared" or spread <= ARNOLDI_MAX_SPREAD:
         mu = ham.squared_eigvals()
         # lambda = sqrt(mu): Re(lambda) = Im(mu) / (2 w); errors in mu are ~ eps ||H||^2
         err = 1e4 * _EPS * hnorm * hnorm

@@ -43,7 +43,11 @@ import control
 import numpy as np
 import scipy.linalg
 
-from labrig.synthesis._hamiltonian import balance, imaginary_axis_frequencies
+from labrig.synthesis._hamiltonian import (
+    ARNOLDI_MIN_STATES,
+    balance,
+    imaginary_axis_frequencies,
+)
 
 __all__ = [
     "FrequencyResponse",
@@ -58,6 +62,11 @@ __all__ = [
 _MODAL_COND_MAX = 1e8
 #: At most this many pole frequencies (the highest isolated resonances) are evaluated as candidates.
 _MAX_POLE_CANDIDATES = 48
+#: From this state dimension on, the factorisation tries the closed-form real modal route and uses
+#: an LU-based condition estimate (below it, plain dense calls have less overhead).
+_LARGE_STATES = 40
+#: Candidates within this fraction of the best value are refined locally.
+_KEEP = 0.9
 
 
 def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -66,11 +75,16 @@ def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
             sys = control.ss(sys)
         else:
             raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
-    n = A.shape[0]
-    A = A.reshape(n, n)
-    B = B.reshape(n, -1) if n else np.zeros((0, D.shape[1]))
-    C = C.reshape(-1, n) if n else np.zeros((D.shape[0], 0))
+    A = np.asarray(sys.A, dtype=float)
+    D = np.asarray(sys.D, dtype=float)
+    n = A.shape[0] if A.ndim == 2 else 0
+    if n:
+        B = np.asarray(sys.B, dtype=float)
+        C = np.asarray(sys.C, dtype=float)
+    else:
+        A = np.zeros((0, 0))
+        B = np.zeros((0, D.shape[1]))
+        C = np.zeros((D.shape[0], 0))
     dt = sys.dt
     if dt is None or dt is False or dt == 0:
         dt = 0.0
@@ -122,11 +136,14 @@ def _block_diagonal_eig(
 class FrequencyResponse:
     """``G`` at many frequencies from one factorisation of ``A`` (modal, or complex Schur).
 
-    ``A = V diag(p) V^-1`` when the eigenvectors are well conditioned, so that each frequency costs
-    ``O(n p m)``; otherwise ``A = U T U^H`` and each frequency is a triangular solve. Frequencies
-    ``omega`` are in rad/s (``s = j omega``, or ``z = exp(j omega dt)`` for a discrete system).
+    ``A = V diag(p) V^-1`` when the eigenvectors are well conditioned (closed form for a real
+    modal form), so that each frequency costs ``O(n p m)`` and a batch of frequencies is one
+    matrix product; otherwise ``A = U T U^H`` and each frequency is a triangular solve.
+    Frequencies ``omega`` are in rad/s (``s = j omega``, or ``z = exp(j omega dt)`` for a discrete
+    system with sampling period ``dt``).
 
-    Attributes: ``poles`` (n,) complex, ``dt`` (0 for continuous), ``shape`` ``(p, m)``.
+    Attributes: ``poles`` (n,) complex, ``dt`` (0 for continuous), ``shape`` ``(p, m)``,
+    ``modal`` (True for the eigenvector route).
 
     Example::
 
@@ -137,58 +154,65 @@ class FrequencyResponse:
     """
 
     def __init__(self, sys: control.StateSpace) -> None:
-        A, B, C, D, dt = _system_arrays(sys)
-        self._init_arrays(A, B, C, D, dt)
+        self._setup(*_system_arrays(sys))
 
     @classmethod
     def from_arrays(
         cls, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float = 0.0
     ) -> FrequencyResponse:
-        """Build from plain arrays ``A`` (n, n), ``B`` (n, m), ``C`` (p, n), ``D`` (p, m)."""
+        """Build from plain arrays ``A`` (n, n), ``B`` (n, m), ``C`` (p, n), ``D`` (p, m);
+        ``dt`` the sampling period in s (0 for continuous time)."""
         self = cls.__new__(cls)
-        self._init_arrays(
+        self._setup(
             np.asarray(A, dtype=float), np.asarray(B, dtype=float),
             np.asarray(C, dtype=float), np.asarray(D, dtype=float), float(dt),
         )
         return self
 
-    def _init_arrays(
+    def _setup(
         self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
     ) -> None:
         self.A, self.B, self.C, self.D, self.dt = A, B, C, D, dt
         self.shape = D.shape
         n = A.shape[0]
         self.modal = True
+        self._vlu = None
         if n == 0:
             self.poles = np.zeros(0, dtype=complex)
             self._ct = np.zeros((D.shape[0], 0), dtype=complex)
             self._bt = np.zeros((0, D.shape[1]), dtype=complex)
-            self._right = np.zeros((0, 0), dtype=complex)
+            self._right = self._vinv = np.zeros((0, 0), dtype=complex)
             return
-        blocks = _block_diagonal_eig(A)
+        blocks = _block_diagonal_eig(A) if n >= _LARGE_STATES else None
         if blocks is not None:
             poles, V, Vinv = blocks
             cond = 1.0
-        else:
+        elif n < _LARGE_STATES:
             poles, V = np.linalg.eig(A)
             try:
-                lu = scipy.linalg.lu_factor(V, check_finite=False)
-                rcond = scipy.linalg.lapack.zgecon(lu[0], np.linalg.norm(V, 1), norm="1")[0]
-                cond = 1.0 / rcond if rcond > 0.0 else np.inf
-            except (np.linalg.LinAlgError, ValueError):
-                cond = np.inf
+                Vinv = np.linalg.inv(V)
+                cond = math.sqrt(float(np.sum(np.abs(V) ** 2) * np.sum(np.abs(Vinv) ** 2)))
+            except np.linalg.LinAlgError:
+                cond = math.inf
+        else:
+            poles, V = np.linalg.eig(A)
             Vinv = None
+            try:
+                self._vlu = scipy.linalg.lu_factor(V, check_finite=False)
+                rcond = scipy.linalg.lapack.zgecon(
+                    self._vlu[0], np.linalg.norm(V, 1), norm="1"
+                )[0]
+                cond = 1.0 / rcond if rcond > 0.0 else math.inf
+            except (np.linalg.LinAlgError, ValueError):
+                cond = math.inf
         self.poles = poles
-        if np.isfinite(cond) and cond <= _MODAL_COND_MAX:
+        if cond <= _MODAL_COND_MAX:
+            self._ct = C @ V
             if Vinv is None:
-                self._ct = C @ V
-                self._bt = scipy.linalg.lu_solve(lu, B.astype(complex), check_finite=False)
-                self._vlu = lu
+                self._bt = scipy.linalg.lu_solve(self._vlu, B.astype(complex), check_finite=False)
             else:
-                self._ct = C @ V
                 self._bt = Vinv @ B
-                self._vinv = Vinv
-            self._right = V
+            self._right, self._vinv = V, Vinv
         else:
             self.modal = False
             T, U = scipy.linalg.schur(A.astype(complex), output="complex")
@@ -197,13 +221,14 @@ class FrequencyResponse:
             self._ct = C @ U
             self._bt = U.conj().T @ B
             self._right = U
+            self._vinv = U.conj().T
 
     # -- frequency points ---------------------------------------------------------------------
     def points(self, omega: np.ndarray | float) -> np.ndarray:
         """Complex points ``s = j omega`` (or ``z = exp(j omega dt)``), shape of ``omega``."""
         w = np.asarray(omega, dtype=float)
         if self.dt:
-            return np.exp(1j * w * self.dt)
+            return np.exp(1j * self.dt * w)
         return 1j * w
 
     def _modal_product(self, d: np.ndarray) -> np.ndarray:
@@ -211,31 +236,31 @@ class FrequencyResponse:
         K, n = d.shape
         p, m = self.shape
         if p <= m:
-            X = (self._ct[None, :, :] * d[:, None, :]).reshape(K * p, n) @ self._bt
+            X = (self._ct * d[:, None, :]).reshape(K * p, n) @ self._bt
             return X.reshape(K, p, m)
-        X = self._ct @ (d[:, :, None] * self._bt[None, :, :]).transpose(1, 0, 2).reshape(n, K * m)
+        X = self._ct @ (d[:, :, None] * self._bt).transpose(1, 0, 2).reshape(n, K * m)
         return X.reshape(p, K, m).transpose(1, 0, 2)
 
-    def _resolvent_columns(self, s: np.ndarray, power: int = 1) -> np.ndarray:
-        """``(sI - T)^-power Bt`` for each point (Schur factorisation), (K, n, m)."""
+    def _schur_solves(self, s: np.ndarray, power: int) -> np.ndarray:
+        """``Ct (sI - T)^-power Bt`` for each point (Schur factorisation), (K, p, m)."""
         n = self.poles.size
-        out = np.empty((s.size, n, self.shape[1]), dtype=complex)
+        out = np.empty((s.size, *self.shape), dtype=complex)
         for k, sk in enumerate(s):
             M = sk * np.eye(n) - self._T
             X = scipy.linalg.solve_triangular(M, self._bt, check_finite=False)
             if power == 2:
                 X = scipy.linalg.solve_triangular(M, X, check_finite=False)
-            out[k] = X
+            out[k] = self._ct @ X
         return out
 
     def response_at_points(self, s: np.ndarray) -> np.ndarray:
-        """``G(s)`` at complex points ``s`` (K,) with finite entries, (K, p, m)."""
+        """``G(s)`` at complex points ``s`` (K,), finite: shape (K, p, m)."""
         s = np.atleast_1d(np.asarray(s, dtype=complex))
         if self.poles.size == 0:
             return np.broadcast_to(self.D.astype(complex), (s.size, *self.shape)).copy()
         if self.modal:
-            return self._modal_product(1.0 / (s[:, None] - self.poles[None, :])) + self.D
-        return self._ct @ self._resolvent_columns(s) + self.D
+            return self._modal_product(1.0 / (s[:, None] - self.poles)) + self.D
+        return self._schur_solves(s, 1) + self.D
 
     def response(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
         """Frequency response at ``omega`` (rad/s), shape (K, p, m) for K frequencies.
@@ -243,48 +268,44 @@ class FrequencyResponse:
         An infinite frequency of a continuous system gives ``D``.
         """
         w = np.atleast_1d(np.asarray(omega, dtype=float))
-        out = np.empty((w.size, *self.shape), dtype=complex)
         fin = np.isfinite(w)
+        if fin.all():
+            return self.response_at_points(self.points(w))
+        out = np.empty((w.size, *self.shape), dtype=complex)
         out[~fin] = self.D
         if fin.any():
             out[fin] = self.response_at_points(self.points(w[fin]))
         return out
 
-    def response_and_derivative(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``G`` and ``dG/d omega`` at finite frequencies ``omega`` (rad/s), both (K, p, m)."""
+    def response_and_derivative(
+        self, omega: Sequence[float] | np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``G`` and ``dG/d omega`` (per rad/s) at finite frequencies ``omega``, both (K, p, m)."""
         w = np.atleast_1d(np.asarray(omega, dtype=float))
         s = self.points(w)
         if self.poles.size == 0:
             G = np.broadcast_to(self.D.astype(complex), (w.size, *self.shape)).copy()
             return G, np.zeros_like(G)
         if self.modal:
-            d = 1.0 / (s[:, None] - self.poles[None, :])
+            d = 1.0 / (s[:, None] - self.poles)
             G = self._modal_product(d) + self.D
-            dG = -self._modal_product(d * d)
+            dG = self._modal_product(d * d)
         else:
-            X1 = self._resolvent_columns(s, 1)
-            X2 = self._resolvent_columns(s, 2)
-            G = self._ct @ X1 + self.D
-            dG = -(self._ct @ X2)
-        ds = 1j * s * self.dt if self.dt else 1j
-        return G, dG * (ds[:, None, None] if self.dt else ds)
+            G = self._schur_solves(s, 1) + self.D
+            dG = self._schur_solves(s, 2)
+        # dG/ds = -Ct (sI - L)^-2 Bt; ds/domega = j (continuous) or j dt z (discrete)
+        ds = (-1j * self.dt) * s[:, None, None] if self.dt else -1j
+        return G, dG * ds
 
     def sigma_max(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
         """Largest singular value of ``G`` at each frequency (rad/s), shape (K,)."""
-        G = self.response(omega)
-        if G.shape[1] == 0 or G.shape[2] == 0:
-            return np.zeros(G.shape[0])
-        if G.shape[1] == 1 or G.shape[2] == 1:
-            return np.sqrt(np.sum(np.abs(G) ** 2, axis=(1, 2)))
-        return np.linalg.svd(G, compute_uv=False)[:, 0]
+        return _sigma_max(self.response(omega))
 
     def peak_singular_vectors(
         self, omega: float
     ) -> tuple[float, np.ndarray, np.ndarray]:
-        """``(sigma_max, u, v)`` of ``G`` at ``omega`` (rad/s): ``G v = sigma u``.
-
-        ``u`` has shape (p,), ``v`` shape (m,), both of unit norm.
-        """
+        """``(sigma_max, u, v)`` of ``G`` at ``omega`` (rad/s) with ``G v = sigma_max u``;
+        ``u`` (p,) and ``v`` (m,) unit vectors."""
         G = self.response(omega)[0]
         U, S, Vh = np.linalg.svd(G)
         return float(S[0]), U[:, 0], Vh[0].conj()
@@ -298,11 +319,9 @@ class FrequencyResponse:
             d = 1.0 / (s - self.poles)
             x = self._right @ (d * (self._bt @ v))
             z = np.conj(d) * (self._ct.conj().T @ u)
-            if hasattr(self, "_vinv"):
-                y = self._vinv.conj().T @ z
-            else:
-                y = scipy.linalg.lu_solve(self._vlu, z, trans=2, check_finite=False)
-            return x, y
+            if self._vinv is not None:
+                return x, self._vinv.conj().T @ z
+            return x, scipy.linalg.lu_solve(self._vlu, z, trans=2, check_finite=False)
         n = self.poles.size
         M = s * np.eye(n) - self._T
         x = self._right @ scipy.linalg.solve_triangular(M, self._bt @ v, check_finite=False)
@@ -319,6 +338,17 @@ class FrequencyResponse:
         else:
             dist = np.maximum(np.abs(self.poles.real), 1e-300)
         return np.linalg.norm(self._ct, axis=0) * np.linalg.norm(self._bt, axis=1) / dist
+
+
+def _sigma_max(G: np.ndarray) -> np.ndarray:
+    """Largest singular value of each matrix of a stack (K, p, m): (K,)."""
+    K, p, m = G.shape
+    if p == 0 or m == 0:
+        return np.zeros(K)
+    if p == 1 or m == 1:
+        return np.sqrt(np.einsum("kij,kij->k", G.real, G.real)
+                       + np.einsum("kij,kij->k", G.imag, G.imag))
+    return np.linalg.svd(G, compute_uv=False)[:, 0]
 
 
 def freqresp(sys: control.StateSpace, omega: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -428,69 +458,74 @@ def _unstable(poles: np.ndarray, dt: float, A: np.ndarray) -> int | None:
 
 class _Peak:
     """Local maximisation of ``sigma_max`` in the internal frequency variable ``w`` (rad/s for
-    continuous systems, rad/sample ``theta`` in [0, pi] for discrete ones), vectorised over
-    candidates."""
+    continuous systems, rad/sample ``theta = omega dt`` in [0, pi] for discrete ones), vectorised
+    over candidates."""
 
-    def __init__(self, fr: FrequencyResponse) -> None:
+    def __init__(self, fr: FrequencyResponse, tol: float) -> None:
         self.fr = fr
         self.dt = fr.dt
         self.wmax = math.pi if fr.dt else math.inf
-        self.evaluations = 0
+        # sigma_max is quadratic at a smooth peak: a step below sqrt(tol / 10) of the peak's
+        # half-width changes it by less than tol / 10
+        self.step_tol = math.sqrt(0.1 * tol)
+
+    def values(self, w: np.ndarray) -> np.ndarray:
+        """``sigma_max`` at internal frequencies ``w`` (K,)."""
+        return self.fr.sigma_max(w / self.dt if self.dt else w)
+
+    def screen(self, w: np.ndarray, keep: float) -> np.ndarray:
+        """Indices of the candidates ``w`` whose ``sigma_max`` may be within ``keep`` of the
+        largest: ``||G||_F >= sigma_max`` is compared with the lower bound ``||G^H u0||`` (u0 the
+        largest column of G, normalised), exact for rank-one ``G`` as at a resonance."""
+        G = self.fr.response(w / self.dt if self.dt else w)
+        K, p, m = G.shape
+        if K <= 4 or p == 0 or m == 0:
+            return np.arange(K)
+        P = G.real**2 + G.imag**2
+        cols = P.sum(axis=1)
+        fro = np.sqrt(cols.sum(axis=1))
+        j = np.argmax(cols, axis=1)
+        k = np.arange(K)
+        u0 = G[k, :, j] / np.sqrt(np.maximum(cols[k, j], 1e-300))[:, None]
+        lower = np.linalg.norm(np.einsum("kp,kpm->km", u0.conj(), G), axis=1)
+        return np.flatnonzero(fro >= keep * lower.max())
 
     def values_and_slopes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``sigma_max`` and ``d sigma_max / d w`` at internal frequencies ``w`` (K,)."""
-        omega = w / self.dt if self.dt else w
-        G, dG = self.fr.response_and_derivative(omega)
         if self.dt:
-            dG = dG / self.dt
-        self.evaluations += w.size
+            G, dG = self.fr.response_and_derivative(w / self.dt)
+            dG /= self.dt
+        else:
+            G, dG = self.fr.response_and_derivative(w)
         U, S, Vh = np.linalg.svd(G)
-        u = U[:, :, 0]
-        v = np.conj(Vh[:, 0, :])
-        slope = np.real(np.einsum("ki,kij,kj->k", np.conj(u), dG, v))
+        # Re(u^H dG v) with u = U[:, :, 0], v = conj(Vh[:, 0, :])
+        slope = np.einsum("ki,kij,kj->k", U[:, :, 0].conj(), dG, Vh[:, 0, :].conj()).real
         return S[:, 0], slope
 
-    def values(self, w: np.ndarray) -> np.ndarray:
-        omega = w / self.dt if self.dt else w
-        self.evaluations += w.size
-        return self.fr.sigma_max(omega)
-
-    def refine(self, w: np.ndarray, width: np.ndarray, iters: int = 40) -> tuple[np.ndarray,
-                                                                              np.ndarray]:
-        """Safeguarded Newton on the slope from starting points ``w`` with length scales ``width``
-        (the expected half-width of each peak). Returns the local maxima ``(w, sigma)``."""
-        w = np.clip(np.asarray(w, dtype=float), 0.0, self.wmax)
-        f, g = self.values_and_slopes(w)
-        width = np.maximum(np.asarray(width, dtype=float), 1e-12 * np.maximum(w, 1.0))
-        curv = -f / width**2
+    def refine(
+        self, w: np.ndarray, width: np.ndarray, f: np.ndarray, g: np.ndarray, iters: int = 30
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Safeguarded Newton iteration on the slope, from starting points ``w`` (with values
+        ``f`` and slopes ``g``) and length scales ``width`` (each peak's expected half-width); the
+        curvature comes from secants of the slope. Returns the local maxima ``(w, sigma)``."""
+        width = np.maximum(width, 1e-12 * np.maximum(w, 1.0))
+        curv = -f / (width * width)
         step_max = 4.0 * width
-        active = np.ones(w.size, dtype=bool)
-        for _ in range(iters):
-            idx = np.flatnonzero(active)
-            if idx.size == 0:
-                break
-            step = -g[idx] / curv[idx]
-            step = np.clip(step, -step_max[idx], step_max[idx])
-            wn = np.clip(w[idx] + step, 0.0, self.wmax)
-            step = wn - w[idx]
-            moved = step != 0.0
-            done = ~moved
-            fn, gn = self.values_and_slopes(wn[moved]) if moved.any() else (
-                np.zeros(0), np.zeros(0))
-            sub = idx[moved]
-            better = fn >= f[sub]
-            acc = sub[better]
-            sec = (gn[better] - g[acc]) / step[moved][better]
-            curv[acc] = np.where(sec < 0.0, sec, curv[acc] * 2.0)
-            tiny = np.abs(step[moved][better]) <= 1e-7 * np.sqrt(f[acc] / -curv[acc])
-            w[acc], f[acc], g[acc] = wn[moved][better], fn[better], gn[better]
-            rej = sub[~better]
-            curv[rej] *= 4.0
-            step_max[rej] = np.abs(step[moved][~better]) / 2.0
-            tiny_rej = step_max[rej] <= 1e-9 * np.sqrt(f[rej] / -curv[rej])
-            active[idx[done]] = False
-            active[acc[tiny]] = False
-            active[rej[tiny_rej]] = False
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for _ in range(iters):
+                step = np.minimum(np.maximum(-g / curv, -step_max), step_max)
+                wn = np.minimum(np.maximum(w + step, 0.0), self.wmax)
+                dw = wn - w
+                if not np.any(np.abs(dw) > self.step_tol * np.sqrt(f / -curv)):
+                    break
+                fn, gn = self.values_and_slopes(wn)
+                ok = fn >= f
+                sec = (gn - g) / dw
+                curv = np.where(ok, np.where(sec < 0.0, sec, 2.0 * curv), 4.0 * curv)
+                step_max = np.where(ok, step_max, 0.5 * np.abs(dw))
+                w = np.where(ok, wn, w)
+                f = np.where(ok, fn, f)
+                g = np.where(ok, gn, g)
         return w, f
 
 
@@ -551,69 +586,67 @@ def _hinfnorm(
         w = abs(math.atan2(p.imag, p.real)) / dt if dt else abs(p.imag)
         return math.inf, float(w)
     p, m = D.shape
-    d_norm = float(np.linalg.norm(D, 2)) if D.size else 0.0
-    if poles.size == 0 or not B.any() or not C.any() or p == 0 or m == 0:
+    d_norm = float(_sigma_max(D[None].astype(complex))[0]) if D.size else 0.0
+    if poles.size == 0 or p == 0 or m == 0 or not B.any() or not C.any():
         return d_norm, 0.0
 
-    peak = _Peak(fr)
-    # --- candidates: poles, zero, Nyquist / infinity, warm start
+    peak = _Peak(fr, tol)
+    # --- candidates: pole frequencies, zero (and Nyquist), warm start
     upper = poles.imag >= 0.0
     cp = poles[upper]
     if dt:
         wp = np.abs(np.angle(cp))
         width = np.maximum(-np.log(np.abs(cp)), 1e-12)
-        edges = np.array([0.0, math.pi])
+        edges = [0.0, math.pi]
     else:
         wp = np.abs(cp.imag)
         width = np.maximum(np.abs(cp.real), 1e-12 * np.abs(cp))
-        edges = np.array([0.0])
+        edges = [0.0]
     if fr.modal and wp.size > _MAX_POLE_CANDIDATES:
         keep = np.argsort(fr.peak_estimates()[upper])[::-1][:_MAX_POLE_CANDIDATES]
         wp, width = wp[keep], width[keep]
-    cand_w = [wp, edges]
-    cand_h = [width, np.full(edges.size, np.min(np.abs(poles)) if not dt else 0.1)]
+    min_pole = float(np.min(np.abs((poles - 1.0) / (poles + 1.0) if dt else poles)))
+    typical = float(np.min(width))
+    cw = [wp, edges]
+    ch = [width, [typical] * len(edges)]
     if omega0 is not None:
-        w0 = np.atleast_1d(np.asarray(omega0, dtype=float))
+        w0 = np.abs(np.atleast_1d(np.asarray(omega0, dtype=float)))
         w0 = w0[np.isfinite(w0)]
-        w0 = np.abs(w0) * dt if dt else np.abs(w0)
         if dt:
-            w0 = np.clip(w0, 0.0, math.pi)
-        cand_w.append(w0)
-        cand_h.append(np.full(w0.size, np.median(width)))
-    cw = np.concatenate(cand_w)
-    ch = np.concatenate(cand_h)
-    cw, first = np.unique(cw, return_index=True)
-    ch = ch[first]
-    cf = peak.values(cw)
-    best_w, best_f = _refine_best(peak, cw, ch, cf)
+            w0 = np.minimum(w0 * dt, math.pi)
+        cw.append(w0)
+        ch.append(np.full(w0.size, typical))
+    cw = np.concatenate(cw)
+    ch = np.concatenate(ch)
+    sel = peak.screen(cw, _KEEP)
+    cf, cg = peak.values_and_slopes(cw[sel])
+    best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
     if not dt and d_norm > best_f:
         best_w, best_f = math.inf, d_norm
 
-    # --- certification: Hamiltonian level test, Bruinsma-Steinbuch iteration if it fails
+    # --- certification: Hamiltonian level test, Bruinsma-Steinbuch iteration when it fails
     if dt:
         Ah, Bh, Ch, Dh = _bilinear(A, B, C, D)
     else:
         Ah, Bh, Ch, Dh = A, B, C, D
-    Ah, Bh, Ch = balance(Ah, Bh, Ch)
-    if dt:
-        min_pole = float(np.min(np.abs((poles - 1.0) / (poles + 1.0))))
-    else:
-        min_pole = float(np.min(np.abs(poles)))
+    if Ah.shape[0] >= ARNOLDI_MIN_STATES:
+        Ah, Bh, Ch = balance(Ah, Bh, Ch)
     for _ in range(100):
-        level = max(best_f * (1.0 + tol), d_norm * (1.0 + tol), np.finfo(float).tiny)
+        level = max(best_f, d_norm) * (1.0 + tol)
+        if level <= 0.0:
+            break
         nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level, min_pole)
         if nu.size == 0:
             break
         w_cross = 2.0 * np.arctan(nu) if dt else nu
-        pts = np.unique(np.concatenate((w_cross, [0.0], [math.pi] if dt else [])))
+        pts = np.unique(np.concatenate((w_cross, edges)))
         if pts.size < 2:
             break
         mids = 0.5 * (pts[1:] + pts[:-1])
-        half = 0.5 * (pts[1:] - pts[:-1])
         fm = peak.values(mids)
         if fm.max() <= level:
             break
-        w_new, f_new = _refine_best(peak, mids, half, fm)
+        w_new, f_new = _refine_best(peak, mids, 0.5 * (pts[1:] - pts[:-1]), fm, None)
         if f_new <= best_f:
             break
         best_w, best_f = w_new, f_new
@@ -622,15 +655,20 @@ def _hinfnorm(
 
 
 def _refine_best(
-    peak: _Peak, w: np.ndarray, width: np.ndarray, f: np.ndarray, keep: float = 0.9,
-    max_refine: int = 16,
+    peak: _Peak, w: np.ndarray, width: np.ndarray, f: np.ndarray, g: np.ndarray | None,
+    keep: float = _KEEP, max_refine: int = 16,
 ) -> tuple[float, float]:
-    """Refine the candidates within ``keep`` of the best value; return the best local maximum."""
-    order = np.argsort(f)[::-1]
-    sel = order[: max_refine]
-    sel = sel[f[sel] >= keep * f[order[0]]]
-    wr, fr_ = peak.refine(w[sel], width[sel])
+    """Refine the candidates ``w`` (values ``f``, slopes ``g`` if known) within ``keep`` of the
+    best value, at most ``max_refine`` of them; return the best local maximum ``(w, sigma)``."""
+    order = np.argsort(f)[::-1][:max_refine]
+    top = f[order[0]]
+    sel = order[f[order] >= keep * top]
+    if g is None:
+        fs, gs = peak.values_and_slopes(w[sel])
+    else:
+        fs, gs = f[sel], g[sel]
+    wr, fr_ = peak.refine(w[sel], width[sel], fs, gs)
     i = int(np.argmax(fr_))
-    if fr_[i] >= f[order[0]]:
+    if fr_[i] >= top:
         return float(wr[i]), float(fr_[i])
-    return float(w[order[0]]), float(f[order[0]])
+    return float(w[order[0]]), float(top)

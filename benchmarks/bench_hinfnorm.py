@@ -1,0 +1,95 @@
+"""Benchmark: labrig.synthesis.hinfnorm against SLICOT AB13DD (control.linfnorm).
+
+Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL]``. For each system it
+prints the best-of-N time of both (interleaved, so that a change of machine load affects both), the
+ratio ``t(ab13dd) / t(hinfnorm)`` and the relative difference of gamma. The systems are lightly
+damped structures in real modal form (damping 0.1-2 %, modes between 50 and 5000 rad/s, 25 inputs
+and 25 outputs with comparable resonance heights, as for the plate), their discretisation at 10 kHz,
+and small random systems of the size of COMPleib closed loops. Pin the BLAS to one thread
+(``OPENBLAS_NUM_THREADS=1``) for figures comparable with NOTES.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import control
+import numpy as np
+import scipy.linalg
+
+from labrig.synthesis.hinfnorm import hinfnorm
+
+
+def modal_system(n_states: int, n_io: int, rng: np.random.Generator) -> control.StateSpace:
+    """Real modal form: blocks [[0, 1], [-w^2, -2 z w]], velocity inputs, strain-like outputs."""
+    k = n_states // 2
+    wn = np.sort(rng.uniform(50.0, 5000.0, k))
+    z = rng.uniform(0.001, 0.02, k)
+    A = np.zeros((2 * k, 2 * k))
+    for i in range(k):
+        A[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = [[0.0, 1.0], [-wn[i] ** 2, -2 * z[i] * wn[i]]]
+    B = np.zeros((2 * k, n_io))
+    B[1::2] = rng.standard_normal((k, n_io))
+    C = np.zeros((n_io, 2 * k))
+    C[:, 0::2] = rng.standard_normal((n_io, k)) * wn[None, :] ** 2 / wn.mean()
+    return control.ss(A, B, C, np.zeros((n_io, n_io)))
+
+
+def random_system(n: int, p: int, m: int, rng: np.random.Generator) -> control.StateSpace:
+    """Random stable system (poles with 0.5-100 % damping) in a random basis, with D."""
+    blocks = []
+    while sum(b.shape[0] for b in blocks) < n:
+        if sum(b.shape[0] for b in blocks) + 1 < n and rng.random() < 0.7:
+            wn, zz = 10 ** rng.uniform(-1, 1.5), 10 ** rng.uniform(-2.3, 0)
+            wd = wn * math.sqrt(1 - zz * zz)
+            blocks.append(np.array([[-zz * wn, wd], [-wd, -zz * wn]]))
+        else:
+            blocks.append(np.array([[-(10 ** rng.uniform(-1, 1.5))]]))
+    T = np.eye(n) + 0.4 * rng.standard_normal((n, n)) / math.sqrt(n)
+    A = T @ scipy.linalg.block_diag(*blocks) @ np.linalg.inv(T)
+    return control.ss(A, rng.standard_normal((n, m)), rng.standard_normal((p, n)),
+                      rng.standard_normal((p, m)))
+
+
+def best_time(fn, repeat: int) -> tuple[float, object]:
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5, help="timings per system (best kept)")
+    parser.add_argument("--tol", type=float, default=1e-8, help="relative tolerance of both")
+    args = parser.parse_args()
+    rng = np.random.default_rng(2026)
+    cases = []
+    for n in (50, 100, 200, 400):
+        cases.append((f"modal n={n} 25x25", modal_system(n, 25, rng)))
+    for n in (100, 200):
+        cases.append((f"modal n={n} 25x25 dt=1e-4", control.c2d(modal_system(n, 25, rng), 1e-4)))
+    for n, p, m in ((4, 2, 2), (10, 2, 2), (10, 4, 3), (30, 3, 3)):
+        cases.append((f"random n={n} {p}x{m}", random_system(n, p, m, rng)))
+
+    print(f"{'system':28s} {'ab13dd [ms]':>12s} {'hinfnorm [ms]':>14s} {'ratio':>7s} "
+          f"{'rel. diff gamma':>16s}")
+    for name, sys in cases:
+        reps = args.repeat if sys.nstates >= 100 else 20 * args.repeat
+        t_ref, t_new = math.inf, math.inf
+        for _ in range(reps):  # interleaved
+            t, ref = best_time(lambda sys=sys: control.linfnorm(sys, args.tol), 1)
+            t_ref = min(t_ref, t)
+            t, new = best_time(lambda sys=sys: hinfnorm(sys, tol=args.tol), 1)
+            t_new = min(t_new, t)
+        g_ref, g_new = float(ref[0]), float(new[0])
+        print(f"{name:28s} {1e3 * t_ref:12.3f} {1e3 * t_new:14.3f} {t_ref / t_new:7.2f} "
+              f"{abs(g_new - g_ref) / g_ref:16.1e}")
+
+
+if __name__ == "__main__":
+    main()
