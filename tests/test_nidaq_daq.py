@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import gc
 import sys
+import threading
+from unittest.mock import create_autospec
 
 import numpy as np
 import pytest
@@ -543,8 +545,6 @@ def test_single_point_outputs_alone_wait_on_their_own_clock(driver, clock):
 
 
 def test_lateness_checking_needs_the_library_interpreter_or_the_method():
-    from unittest.mock import create_autospec
-
     from nidaqmx._base_interpreter import BaseInterpreter
 
     from drivers.nidaq import lateness
@@ -558,6 +558,57 @@ def test_lateness_checking_needs_the_library_interpreter_or_the_method():
 
     with pytest.raises(DriverError, match="needs DAQmx Wait For Next Sample Clock"):
         lateness.wait_for_next_sample_clock(_Task(), 1.0)
+
+
+class _CWait:
+    """Stands for the C entry point ``DAQmxWaitForNextSampleClock`` as nidaqmx's library
+    importer hands it out (a ctypes function with ``argtypes`` and an ``arg_lock``)."""
+
+    def __init__(self, statuses: list[tuple[int, bool]]) -> None:
+        self.argtypes = None
+        self.arg_lock = threading.Lock()
+        self.statuses = statuses
+        self.calls: list[tuple] = []
+
+    def __call__(self, handle, timeout, is_late_ref):
+        self.calls.append((handle, timeout))
+        status, late = self.statuses.pop(0)
+        is_late_ref._obj.value = int(late)  # what the C function stores through bool32 *isLate
+        return status
+
+
+def test_lateness_through_the_c_library_sets_argtypes_reads_islate_and_checks_status(
+        monkeypatch):
+    import ctypes
+
+    import nidaqmx._lib
+    from nidaqmx._lib import c_bool32
+    from nidaqmx._library_interpreter import LibraryInterpreter
+
+    from drivers.nidaq import lateness
+
+    interpreter = create_autospec(LibraryInterpreter, instance=True)
+    c_wait = _CWait([(0, False), (0, True), (-209802, True)])
+
+    class _Importer:
+        task_handle = ctypes.c_void_p
+
+        class windll:  # noqa: N801 - the attribute name nidaqmx uses
+            DAQmxWaitForNextSampleClock = c_wait
+
+    monkeypatch.setattr(nidaqmx._lib, "lib_importer", _Importer)
+
+    class _Task:
+        _interpreter = interpreter
+        _handle = ctypes.c_void_p(1234)
+
+    assert lateness.supported(interpreter)
+    wait = lateness.waiter(_Task(), 0.5)
+    assert c_wait.argtypes == [ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(c_bool32)]
+    assert [wait(), wait(), wait()] == [False, True, True]
+    assert [c[1] for c in c_wait.calls] == [0.5, 0.5, 0.5]
+    assert interpreter.check_for_error.call_args_list == [
+        ((0,),), ((0,),), ((-209802,),)]
 
 
 def test_a_late_read_without_data_reads_the_next_tick(driver, clock):
