@@ -1,0 +1,139 @@
+"""``labrig acquire RIG --duration S``: an acquisition in block mode, with a per-channel summary.
+
+The acquisition itself is :func:`acquisition`, which takes an opened rig, so that a run context
+can wrap it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import scipy.signal
+
+from labrig.errors import LabrigError
+from labrig.rig import Acquisition, Rig
+
+EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITUDE:FREQ_HZ, "
+               "ACT:chirp:AMPLITUDE:F0_HZ:F1_HZ, ACT:noise:RMS[:SEED], ACT:dc:VOLTS")
+
+
+def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarray]:
+    """Parse one ``--excite`` spec into ``(actuator, samples)`` of length ``n`` (V at the patch).
+
+    Example:
+        >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
+        >>> name, round(float(x.max()), 3)
+        ('act2', 20.0)
+    """
+    parts = spec.split(":")
+    if len(parts) < 3:
+        raise LabrigError(f"--excite {spec!r}: expected ACT:KIND:VALUES ({EXCITE_HELP})")
+    name, kind, raw = parts[0], parts[1], parts[2:]
+    try:
+        values = [float(v) for v in raw]
+    except ValueError:
+        raise LabrigError(f"--excite {spec!r}: the values after the kind must be numbers") from None
+    t = np.arange(n) / rate_hz
+    wanted = {"sine": (2,), "chirp": (3,), "noise": (1, 2), "dc": (1,)}
+    if kind not in wanted:
+        raise LabrigError(f"--excite {spec!r}: kind must be one of {', '.join(wanted)}")
+    if len(values) not in wanted[kind]:
+        raise LabrigError(f"--excite {spec!r}: {kind} takes {' or '.join(map(str, wanted[kind]))} "
+                          f"numbers ({EXCITE_HELP})")
+    if kind == "sine":
+        return name, values[0] * np.sin(2 * np.pi * values[1] * t)
+    if kind == "chirp":
+        if not 0 < values[1] < values[2] < rate_hz / 2:
+            raise LabrigError(f"--excite {spec!r}: need 0 < F0 < F1 < {rate_hz / 2:g} Hz")
+        return name, values[0] * scipy.signal.chirp(t, values[1], t[-1] if n > 1 else 1.0,
+                                                    values[2], method="logarithmic")
+    if kind == "noise":
+        seed = int(values[1]) if len(values) > 1 else None
+        return name, values[0] * np.random.default_rng(seed).standard_normal(n)
+    return name, np.full(n, values[0])
+
+
+class Progress:
+    """A progress line on stderr: ``acquire beam: 42% (0.84 / 2.00 s)``."""
+
+    def __init__(self, label: str, rate_hz: float, stream=None):
+        self.label, self.rate_hz = label, rate_hz
+        self.stream = stream or sys.stderr
+        self._last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        percent = 100 * done // total
+        if percent != self._last:
+            self._last = percent
+            print(f"\r{self.label}: {percent:3d}% ({done / self.rate_hz:.2f} / "
+                  f"{total / self.rate_hz:.2f} s)", end="", file=self.stream, flush=True)
+        if done >= total:
+            print(file=self.stream, flush=True)
+
+
+def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
+                paced: bool = False, excite: list[str] | tuple[str, ...] = (),
+                progress: bool = True) -> Acquisition:
+    """The acquisition of ``labrig acquire`` on an opened ``rig`` (``excite``: ``--excite`` specs).
+
+    Example: ``with Rig.open("beam") as rig: acq = acquisition(rig, 2.0, excite=["act2:dc:5"])``.
+    """
+    rate = float(rate_hz or rig.sample_rate_hz)
+    if not duration_s > 0:
+        raise LabrigError(f"--duration must be a positive number of seconds, got {duration_s}")
+    n = int(round(duration_s * rate))
+    excitation: dict[str, np.ndarray] = {}
+    for spec in excite:
+        name, signal = excitation_signal(spec, n, rate)
+        if name not in rig.actuators:
+            raise LabrigError(f"--excite {spec!r}: {name!r} is not an actuator of rig "
+                              f"{rig.name!r} ({', '.join(rig.actuators)})")
+        excitation[name] = excitation.get(name, 0.0) + signal
+    return rig.acquire(n_samples=n, sample_rate_hz=rate, paced=paced, excitation=excitation,
+                       progress=Progress(f"acquire {rig.name}", rate) if progress else None)
+
+
+def format_summary(rig: Rig, acq: Acquisition) -> str:
+    """The per-channel summary printed by ``labrig acquire``."""
+    n = acq.sensors.shape[0]
+    lines = [f"{rig.name}: {n / acq.sample_rate_hz:.3f} s at {acq.sample_rate_hz:g} Hz "
+             f"({n} samples), backend {rig.backend}, {sum(acq.clamped.values())} clamped, "
+             f"{acq.late_samples} late",
+             f"{'channel':<10} {'kind':<9} {'unit':<5} {'mean':>11} {'rms':>11} {'min':>11} "
+             f"{'max':>11} {'clamped':>8}"]
+    for row in acq.summary():
+        clamped = "" if row["clamped"] is None else str(row["clamped"])
+        lines.append(f"{row['name']:<10} {row['kind']:<9} {row['unit']:<5} {row['mean']:11.4g} "
+                     f"{row['rms']:11.4g} {row['min']:11.4g} {row['max']:11.4g} {clamped:>8}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    with Rig.open(args.rig, backend=args.backend) as rig:
+        acq = acquisition(rig, args.duration, rate_hz=args.rate, paced=args.paced,
+                          excite=args.excite or (), progress=not args.quiet)
+        print(format_summary(rig, acq))
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "acquire", help="acquire every sensor of a rig for a while",
+        description="Acquire every sensor of RIG (a rig name such as 'beam', or a calibration "
+                    "file) in block mode, optionally driving actuators, and print a per-channel "
+                    "summary. Outputs are zeroed and amplifiers disabled at the end, and the run "
+                    "stops on a sensor over-range or an amplifier fault.")
+    parser.add_argument("rig", metavar="RIG", help="rig name or calibration file")
+    parser.add_argument("--duration", type=float, required=True, metavar="S",
+                        help="length of the acquisition, s")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="sample rate, Hz (default: the calibration's)")
+    parser.add_argument("--paced", action="store_true",
+                        help="pace the simulator to the wall clock (late samples are counted)")
+    parser.add_argument("--backend", default=None,
+                        help="override the calibration's DAQ backend (e.g. sim)")
+    parser.add_argument("--excite", action="append", metavar="SPEC", help=EXCITE_HELP)
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.set_defaults(func=run)
