@@ -186,10 +186,6 @@ class RunWriter:
         self._closed = False
         self._dirty = False
         self._events_written = 0
-        self._file = h5py.File(self.path, "w", libver=FILE_FORMAT,
-                               rdcc_nbytes=8 * 1024 * 1024)
-        root = self._file.attrs
-        root["schema"] = SCHEMA
         base = {
             "experiment": "",
             "run_id": "",
@@ -205,6 +201,10 @@ class RunWriter:
         if base["status"] not in STATUSES:
             raise ValueError(
                 f"metadata['status'] must be one of {STATUSES}, got {base['status']!r}")
+        self._file = h5py.File(self.path, "w", libver=FILE_FORMAT,
+                               rdcc_nbytes=8 * 1024 * 1024)
+        root = self._file.attrs
+        root["schema"] = SCHEMA
         for key, value in base.items():
             root[key] = _attr_value(value)
         self._file.create_group("streams", track_order=True)
