@@ -49,9 +49,14 @@ class ModalFilter:
 
     def _powers(self, n: int) -> np.ndarray:
         """(n, nk) array of lam_l ** k, k = 0..n-1."""
-        k = np.arange(n)[:, None]
+        k = np.arange(n, dtype=float)[:, None]
+        lam = self.lam.astype(complex)
+        nonzero = lam != 0
+        log_lam = np.log(np.where(nonzero, lam, 1.0))
         with np.errstate(under="ignore"):
-            return self.lam[None, :] ** k
+            out = np.exp(k * log_lam[None, :])
+        out[1:, ~nonzero] = 0.0
+        return out
 
     def states(self, forcing: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """(N, nx) real states for an (N, nx) forcing f and initial state x0."""
