@@ -515,6 +515,10 @@ def test_single_point_ticks_missed_before_the_wait_are_counted(driver, clock):
     for _ in range(4):
         ai.read_sample()
     assert daq.late_samples == 3
+    driver.late_waits.append(True)
+    driver.late_reads.append(min(LATE_READ_CODES))
+    ai.read_sample()
+    assert daq.late_samples == 4  # one late sample, though both calls reported it
     driver.late_waits.append(-200088)  # any other error is no lateness: the run stops
     driver.reset_calls()
     with pytest.raises(DriverError, match="waiting for the next sample clock failed"):

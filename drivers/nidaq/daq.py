@@ -151,7 +151,7 @@ class NidaqAnalogInput(AnalogInput):
         if s.wait_ai is None:
             s.require_reader()
             raise DriverError("read_sample() needs SINGLE_POINT timing")
-        s.wait_for_tick(s.wait_ai, self._daq)
+        late = s.wait_for_tick(s.wait_ai, self._daq)
         for _attempt in range(2):
             try:
                 s.reader.read_one_sample(self._sample, s.settings.timeout_s)
@@ -159,9 +159,11 @@ class NidaqAnalogInput(AnalogInput):
             except DaqError as exc:
                 if exc.error_code not in LATE_READ_CODES:
                     self._daq._fail(exc, "single-point read")
-                s.late += 1
+                late = True
                 if getattr(exc, "samps_per_chan_read", 0) >= 1:
                     break
+        if late:  # one late sample, however many ways DAQmx said so
+            s.late += 1
         s.feed_watchdog(self._daq)
         sample = self._sample
         np.maximum(self._seen_max, sample, out=self._seen_max)
@@ -276,13 +278,15 @@ class NidaqAnalogOutput(AnalogOutput):
                 raise ValueError(f"values: output {self.channels[i]!r} is not a number (NaN); "
                                  "nothing was written")
             self.clipped_samples += int(np.count_nonzero(changed))
-        if s.wait_ao is not None:  # no inputs pace the loop: the outputs' own clock does
-            s.wait_for_tick(s.wait_ao, self._daq)
+        # Without inputs to pace the loop, the outputs' own clock does.
+        late = s.wait_ao is not None and s.wait_for_tick(s.wait_ao, self._daq)
         try:
             s.writer.write_one_sample(self._sample, s.settings.timeout_s)
         except DaqError as exc:
             if exc.error_code not in LATE_WRITE_CODES:
                 self._daq._fail(exc, "single-point write")
+            late = True
+        if late:
             s.late += 1
         s.feed_watchdog(self._daq)
 
@@ -436,16 +440,15 @@ class _Session:
         self._staged += n
         return n
 
-    def wait_for_tick(self, wait: Callable[[], bool], daq: NidaqDaq) -> None:
-        """Wait for the next single-point clock tick with ``wait`` (a :func:`lateness.waiter`),
-        counting it if it was late."""
+    def wait_for_tick(self, wait: Callable[[], bool], daq: NidaqDaq) -> bool:
+        """Wait for the next single-point clock tick with ``wait`` (a :func:`lateness.waiter`);
+        returns whether the loop was late for it."""
         try:
-            if wait():
-                self.late += 1
+            return wait()
         except DaqError as exc:
             if exc.error_code not in LATE_READ_CODES:
                 daq._fail(exc, "waiting for the next sample clock")
-            self.late += 1
+            return True
 
     def feed_watchdog(self, daq: NidaqDaq) -> None:
         wd = self.watchdog
