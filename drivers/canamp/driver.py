@@ -182,7 +182,7 @@ class CanAmplifier(Amplifier):
         self._send_lock = threading.Lock()
         self._command_lock = threading.Lock()
         self._ack_cond = threading.Condition(self._lock)
-        self._acks: dict[int, Frame] = {}
+        self._acks: dict[tuple[int, int, int], Frame] = {}
         self._sequence = 0
         self._stop = threading.Event()
         self._connected = threading.Event()
@@ -259,7 +259,11 @@ class CanAmplifier(Amplifier):
             raise DriverError(
                 f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
             ) from exc
-        return cls(bus, channels, own_bus=True, **options)
+        try:
+            return cls(bus, channels, own_bus=True, **options)
+        except BaseException:
+            bus.shutdown()  # idempotent: the constructor may have shut it down already
+            raise
 
     @staticmethod
     def _check_times(**values: float) -> None:
@@ -497,7 +501,7 @@ class CanAmplifier(Amplifier):
             with self._lock:
                 sequence = self._sequence
                 self._sequence = (self._sequence + 1) % 256
-                self._acks.pop(sequence, None)
+                self._acks.clear()  # late acks of earlier commands
             msg = self.protocol.encode("AmpCommand", Sequence=sequence, Command=command,
                                        Channel=node_channel, **payload)
             ack = None
@@ -505,7 +509,8 @@ class CanAmplifier(Amplifier):
                 if attempt:
                     self.counters["retries"] += 1
                 self._send(msg)
-                ack = self._wait_ack(sequence, time.monotonic() + self.ack_timeout_s, fail_safe)
+                ack = self._wait_ack((sequence, int(command), node_channel),
+                                     time.monotonic() + self.ack_timeout_s, fail_safe)
                 if ack is not None or (self._fault_event is not None and not fail_safe):
                     break
         what = f"{command.name} on {self._channel_name(node_channel)}"
@@ -524,21 +529,24 @@ class CanAmplifier(Amplifier):
         result = ack.signals["Result"]
         if result != AckResult.OK:
             name = AckResult(result).name if result in set(AckResult) else f"result {result}"
-            text = f"CAN amplifier node {self.node_id} refused {what} {payload or ''}: {name}"
+            values = "".join(f" {k}={v:g}" for k, v in payload.items())
+            text = f"CAN amplifier node {self.node_id} refused {what}{values}: {name}"
             if result == AckResult.FAULT_ACTIVE:
-                raise FaultError(text.rstrip())
-            raise DriverError(text.rstrip())
+                raise FaultError(text)
+            raise DriverError(text)
 
-    def _wait_ack(self, sequence: int, deadline: float, fail_safe: bool) -> Frame | None:
+    def _wait_ack(self, key: tuple[int, int, int], deadline: float,
+                  fail_safe: bool) -> Frame | None:
+        """The ack whose (Sequence, Command, Channel) is ``key``, or ``None`` at the deadline."""
         with self._ack_cond:
-            while sequence not in self._acks:
+            while key not in self._acks:
                 if self._fault_event is not None and not fail_safe:
                     return None
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
                 self._ack_cond.wait(left)
-            return self._acks.pop(sequence)
+            return self._acks.pop(key)
 
     def _send(self, msg: can.Message) -> bool:
         try:
@@ -697,8 +705,9 @@ class CanAmplifier(Amplifier):
         if frame.name == "AmpStatus":
             self._status_frame(frame.signals, now)
         elif frame.name == "AmpAck":
+            s = frame.signals
             with self._ack_cond:
-                self._acks[frame.signals["Sequence"]] = frame
+                self._acks[(s["Sequence"], s["Command"], s["Channel"])] = frame
                 self._ack_cond.notify_all()
         elif frame.name == "NodeHeartbeat":
             with self._lock:
