@@ -15,6 +15,7 @@ from drivers.base import DriverError, Fault, FaultError
 from drivers.canamp import CanAmplifier, SimAmplifierNode
 from drivers.canamp.protocol import ALL_CHANNELS, AckResult, Command, Protocol
 from drivers.canamp.traffic import FrameRecorder
+from drivers.sim.power import PowerStage
 
 CMD, ACK = 0x101, 0x181
 EXCHANGE = ("AmpCommand", "AmpAck")
@@ -78,8 +79,7 @@ class Rig:
 @pytest.fixture
 def stage():
     """The physical power stage of the simulated rig, driven by the node."""
-    power = pytest.importorskip("drivers.sim.power", reason="needs drivers.sim's power stage")
-    return power.PowerStage(["ao0", "ao1"])
+    return PowerStage(["ao0", "ao1"])
 
 
 @pytest.fixture
