@@ -17,6 +17,7 @@ from labrig.commands.runs import format_duration
 from labrig.commands.show import resolve_run
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment
+from labrig.store import open_run
 
 
 def make_runs(folder: Path) -> list[Experiment]:
@@ -116,3 +117,40 @@ def test_format_duration() -> None:
     assert format_duration(12.34) == "12.3 s"
     assert format_duration(245.0) == "4 min 05 s"
     assert format_duration(7380.0) == "2 h 03 min"
+
+
+def test_acquire_records_a_run_with_its_seeds(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "runs"
+    assert main(["acquire", "beam", "--duration", "0.2", "--excite", "act2:noise:3",
+                 "--out", str(out), "--live", "off", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    (folder,) = list(out.iterdir())
+    assert f"run {folder.name}: {folder / 'run.h5'}" in printed
+    assert not (folder / "run.rrd").exists()
+    with open_run(folder / "run.h5") as run:
+        assert run.status == "completed" and run.experiment == "acquire-beam"
+        seed = run.metadata["seeds"]["excite_act2"]
+        assert run.metadata["parameters"]["excite"] == [f"act2:noise:3:{seed}"]
+        drive = run.streams["actuators"]["act2"]
+        np.testing.assert_array_equal(drive, 3.0 * np.random.default_rng(seed).standard_normal(
+            drive.shape[0]))
+        assert run.streams["sensors"].shape == (1000, 1)
+        name, metric = run.headline
+        assert name == "rms_sensor" and metric.unit == "V"
+        assert metric.value == pytest.approx(np.sqrt(np.mean(run.streams["sensors"].data ** 2)))
+    assert main(["runs", str(out)]) == 0
+    assert "acquire-beam  completed" in capsys.readouterr().out
+
+
+def test_acquire_saves_the_recording_and_refuses_typos_before_starting(tmp_path: Path,
+                                                                       capsys) -> None:
+    out = tmp_path / "runs"
+    assert main(["acquire", "beam", "--duration", "0.1", "--out", str(out), "--quiet"]) == 0
+    (folder,) = list(out.iterdir())
+    assert (folder / "run.rrd").is_file()
+    assert f"recording: {folder / 'run.rrd'}" in capsys.readouterr().out
+    assert main(["acquire", "beam", "--duration", "0.1", "--excite", "act9:dc:1",
+                 "--out", str(out)]) == 2
+    assert "'act9' is not an actuator" in capsys.readouterr().err
+    assert main(["acquire", "beam", "--duration", "0", "--out", str(out)]) == 2
+    assert len(list(out.iterdir())) == 1

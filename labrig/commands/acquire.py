@@ -1,18 +1,22 @@
 """``labrig acquire RIG --duration S``: an acquisition in block mode, with a per-channel summary.
 
-The acquisition itself is :func:`acquisition`, which takes an opened rig, so that a run context
-can wrap it.
+The acquisition itself is :func:`acquisition`, which takes an opened rig; the command wraps it in
+an :class:`labrig.experiment.Experiment`, so every acquisition is recorded as a run (``--out``,
+``--live``).
 """
 
 from __future__ import annotations
 
 import argparse
+import secrets
 import sys
 
 import numpy as np
 import scipy.signal
 
 from labrig.errors import LabrigError
+from labrig.experiment import Experiment
+from labrig.live import LIVE_MODES
 from labrig.rig import Acquisition, Rig
 
 EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITUDE:FREQ_HZ, "
@@ -110,11 +114,57 @@ def format_summary(rig: Rig, acq: Acquisition) -> str:
     return "\n".join(lines)
 
 
+def seeded_specs(specs: list[str] | tuple[str, ...]) -> tuple[list[str], dict[str, int]]:
+    """``--excite`` specs with a seed added to every unseeded ``noise`` spec, and the seeds by
+    name (``excite_<ACT>``), so a run file records how to repeat the excitation.
+
+    Example: ``seeded_specs(["act2:noise:3"])`` -> ``(["act2:noise:3:<seed>"], {...})``.
+    """
+    out, seeds = [], {}
+    for spec in specs:
+        parts = spec.split(":")
+        if len(parts) >= 2 and parts[1] == "noise":
+            if len(parts) == 3:
+                parts.append(str(secrets.randbits(32)))
+                spec = ":".join(parts)
+            if len(parts) == 4:
+                seeds[f"excite_{parts[0]}"] = int(float(parts[3]))
+        out.append(spec)
+    return out, seeds
+
+
+def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
+    """Refuse bad ``--excite`` specs before the run starts (so no run file records a typo)."""
+    for spec in specs:
+        name, _ = excitation_signal(spec, 2, rate_hz)
+        if name not in rig.actuators:
+            raise LabrigError(f"--excite {spec!r}: {name!r} is not an actuator of rig "
+                              f"{rig.name!r} ({', '.join(rig.actuators)})")
+
+
 def run(args: argparse.Namespace) -> int:
     with Rig.open(args.rig, backend=args.backend) as rig:
-        acq = acquisition(rig, args.duration, rate_hz=args.rate, paced=args.paced,
-                          excite=args.excite or (), progress=not args.quiet)
+        rate = float(args.rate or rig.sample_rate_hz)
+        if not args.duration > 0:
+            raise LabrigError(f"--duration must be a positive number of seconds, "
+                              f"got {args.duration}")
+        specs, seeds = seeded_specs(args.excite or ())
+        check_excite(rig, specs, rate)
+        params = {"rig": rig.name, "backend": rig.backend, "duration_s": args.duration,
+                  "rate_hz": rate, "paced": args.paced, "excite": specs}
+        with Experiment(f"acquire-{rig.name}", rig=rig, params=params, out=args.out,
+                        live=args.live, seeds=seeds) as exp:
+            if exp.live_sink is not None and exp.live_sink.viewer_url:
+                print(f"live view: {exp.live_sink.viewer_url}", file=sys.stderr)
+            acq = acquisition(rig, args.duration, rate_hz=rate, paced=args.paced,
+                              excite=specs, progress=not args.quiet)
+            sensor = rig.sensors[0]
+            exp.headline(f"rms_{sensor}", float(np.sqrt(np.mean(acq.sensor(sensor) ** 2))),
+                         rig.sensor_units[0])
         print(format_summary(rig, acq))
+        print(f"run {exp.id}: {exp.path}")
+        if exp.live_sink is not None:
+            print(f"recording: {exp.rrd_path} (open it with: rerun {exp.rrd_path})")
     return 0
 
 
@@ -124,7 +174,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Acquire every sensor of RIG (a rig name such as 'beam', or a calibration "
                     "file) in block mode, optionally driving actuators, and print a per-channel "
                     "summary. Outputs are zeroed and amplifiers disabled at the end, and the run "
-                    "stops on a sensor over-range or an amplifier fault.")
+                    "stops on a sensor over-range or an amplifier fault. The run is recorded in "
+                    "DIR/<run id>/run.h5 (see 'labrig runs' and 'labrig show'), with its Rerun "
+                    "recording run.rrd.")
     parser.add_argument("rig", metavar="RIG", help="rig name or calibration file")
     parser.add_argument("--duration", type=float, required=True, metavar="S",
                         help="length of the acquisition, s")
@@ -136,4 +188,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="override the calibration's DAQ backend (e.g. sim)")
     parser.add_argument("--excite", action="append", metavar="SPEC", help=EXCITE_HELP)
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--out", default="runs", metavar="DIR",
+                        help="folder of runs; the run goes to DIR/<run id>/ (default: %(default)s)")
+    parser.add_argument("--live", choices=LIVE_MODES, default="save",
+                        help="live view: save an .rrd next to the run file (default), spawn the "
+                             "Rerun viewer, serve the web viewer on 127.0.0.1, or off")
     parser.set_defaults(func=run)
