@@ -137,23 +137,25 @@ class Hamiltonian:
         tridiagonal: bool | None = None,
     ) -> None:
         n, m = B.shape
-        p = C.shape[0]
-        R = gamma * gamma * np.eye(m) - D.T @ D
-        Rc = np.linalg.cholesky(R)
-        Rinv_DtC = scipy.linalg.cho_solve((Rc, True), D.T @ C, check_finite=False)
-        Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
-        S = np.eye(p) + D @ scipy.linalg.cho_solve((Rc, True), D.T, check_finite=False)
-        Cg = np.linalg.cholesky(S).T @ C
+        has_d = bool(D.any())
+        if has_d:
+            p = C.shape[0]
+            Rc = np.linalg.cholesky(gamma * gamma * np.eye(m) - D.T @ D)
+            Rinv_DtC = scipy.linalg.cho_solve((Rc, True), D.T @ C, check_finite=False)
+            Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
+            S = np.eye(p) + D @ scipy.linalg.cho_solve((Rc, True), D.T, check_finite=False)
+            Cg = np.linalg.cholesky(S).T @ C
+        else:
+            Bg, Cg = B / gamma, C
         # symplectic scaling diag(a I, I / a): equal weight of the G and Q blocks
-        nb, nc = np.linalg.norm(Bg), np.linalg.norm(Cg)
+        nb, nc = math.sqrt(float(np.sum(Bg * Bg))), math.sqrt(float(np.sum(Cg * Cg)))
         if nb > 0.0 and nc > 0.0:
-            a = np.sqrt(nc / nb)
+            a = math.sqrt(nc / nb)
             Bg, Cg = Bg * a, Cg / a
         self.n, self.A = n, A
-        self.tridiagonal = is_tridiagonal(A) if tridiagonal is None else tridiagonal
-        # H = blockdiag(A, -A^T) + L P, with P = blockdiag(Px, Py), L = [[Lxx, Lxy], [Lyx, Lyy]]:
+        self._tridiagonal = tridiagonal
+        # H = blockdiag(A, -A^T) + [[Lt], [Lb]] [Px x; Py y]:
         # top = A x + B (R^-1 D^T C x) + Bg (Bg^T y), bottom = -A^T y - Cg^T (Cg x) - (..)^T (B^T y)
-        has_d = bool(D.any())
         if has_d:
             self.Px = np.vstack((Rinv_DtC, Cg))
             self.Py = np.vstack((Bg.T, B.T))
@@ -163,13 +165,22 @@ class Hamiltonian:
             self.Px, self.Py, self.Lt, self.Lb = Cg, Bg.T, Bg, -Cg.T
         self._has_d = has_d
         self._m = m
-        if self.tridiagonal:
+        self._diagonals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._At: np.ndarray | None = None
+
+    def _prepare_matvec(self) -> None:
+        A, n = self.A, self.n
+        if self._tridiagonal is None:
+            self._tridiagonal = is_tridiagonal(A)
+        if self._tridiagonal:
             d = np.diag(A)
             up = np.diag(A, 1) if n > 1 else np.zeros(0)
             lo = np.diag(A, -1) if n > 1 else np.zeros(0)
-            self._dd = np.concatenate((d, -d))
-            self._up = np.concatenate((up, [0.0], -lo))
-            self._lo = np.concatenate((lo, [0.0], -up))
+            self._diagonals = (
+                np.concatenate((d, -d)),
+                np.concatenate((up, [0.0], -lo)),
+                np.concatenate((lo, [0.0], -up)),
+            )
         else:
             self._At = np.ascontiguousarray(A.T)
 
@@ -202,10 +213,13 @@ class Hamiltonian:
         """``H w`` for ``w`` (2n,)."""
         n = self.n
         x, y = w[:n], w[n:]
-        if self.tridiagonal:
-            out = self._dd * w
-            out[:-1] += self._up * w[1:]
-            out[1:] += self._lo * w[:-1]
+        if self._diagonals is None and self._At is None:
+            self._prepare_matvec()
+        if self._diagonals is not None:
+            dd, up, lo = self._diagonals
+            out = dd * w
+            out[:-1] += up * w[1:]
+            out[1:] += lo * w[:-1]
         else:
             out = np.empty(2 * n)
             out[:n] = self.A @ x
@@ -225,27 +239,70 @@ class Hamiltonian:
     def squared_eigvals(self) -> np.ndarray:
         """Eigenvalues ``mu = lambda^2`` of ``H^2``, one copy of each, (n,): isotropic Arnoldi."""
         n = self.n
-        if n <= DENSE_SQUARE_MAX_STATES:
-            H = self.dense()
-            W = H @ H
-
-            def apply_w(x: np.ndarray) -> np.ndarray:
-                return W @ x
-        else:
-
-            def apply_w(x: np.ndarray) -> np.ndarray:
-                return self.matvec(self.matvec(x))
-
-        V = np.empty((n, 2 * n))
-        M = np.empty((2, 2 * n))
         Hk = np.zeros((n, n))
         rng = np.random.default_rng(20011)
         w = rng.standard_normal(2 * n)
-        w /= math.sqrt(w @ w)
         tiny = 1e3 * _EPS * self.norm_estimate() ** 2
+        if n <= DENSE_SQUARE_MAX_STATES:
+            H = self.dense()
+            self._arnoldi_cached(H @ H, w / math.sqrt(w @ w), Hk, rng, tiny)
+        else:
+            self._arnoldi_structured(w / math.sqrt(w @ w), Hk, rng, tiny)
+        return hessenberg_eigvals(Hk)
+
+    def _arnoldi_cached(
+        self, W: np.ndarray, w: np.ndarray, Hk: np.ndarray, rng: np.random.Generator,
+        tiny: float,
+    ) -> None:
+        """Isotropic Arnoldi with an explicit ``W`` and the basis small enough to stay in cache:
+        rows 2k and 2k + 1 of ``U`` hold ``v_k`` and ``J v_k = [y_k; -x_k]``."""
+        n = self.n
+        U = np.zeros((2 * n, 2 * n))
+        U4 = U.reshape(n, 2, 2, n)
+        sign = np.array([[1.0], [-1.0]])
+        for k in range(n):
+            w2 = w.reshape(2, n)
+            U4[k, 0] = w2
+            np.multiply(w2[::-1], sign, out=U4[k, 1])
+            w = W @ w
+            Uk = U[: 2 * k + 2]
+            # classical Gram-Schmidt against V and J V, twice (Krylov vectors of W cancel a lot),
+            # and a third time in the rare case that the second pass still cancelled
+            c = Uk @ w
+            w -= c @ Uk
+            c2 = Uk @ w
+            w -= c2 @ Uk
+            c += c2
+            after = math.sqrt(w @ w)
+            if after <= 0.5 * math.sqrt(c2 @ c2 + after * after):
+                c2 = Uk @ w
+                w -= c2 @ Uk
+                c += c2
+                after = math.sqrt(w @ w)
+            Hk[: k + 1, k] = c[0::2]
+            if k + 1 == n:
+                return
+            if after > tiny:
+                Hk[k + 1, k] = after
+                w /= after
+            else:
+                # an invariant subspace: continue from a random vector of the complement
+                w = rng.standard_normal(2 * n)
+                for _ in range(2):
+                    w -= (Uk @ w) @ Uk
+                w /= math.sqrt(w @ w)
+
+    def _arnoldi_structured(
+        self, w: np.ndarray, Hk: np.ndarray, rng: np.random.Generator, tiny: float
+    ) -> None:
+        """Isotropic Arnoldi with two structured products by ``H`` per step and the basis read
+        twice per Gram-Schmidt pass (for large n, where memory traffic dominates)."""
+        n = self.n
+        V = np.empty((n, 2 * n))
+        M = np.empty((2, 2 * n))
         for k in range(n):
             V[k] = w
-            w = apply_w(w)
+            w = self.matvec(self.matvec(w))
             Vk = V[: k + 1]
             before = math.sqrt(w @ w)
             # classical Gram-Schmidt against V and J V (J v = [y; -x]), repeated while it cancels
@@ -264,14 +321,12 @@ class Hamiltonian:
                     break
                 before = after
             if k + 1 == n:
-                break
+                return
             if after > tiny:
                 Hk[k + 1, k] = after
                 w /= after
             else:
-                # an invariant subspace: continue from a random vector of the complement
                 w = self._complement_vector(Vk, rng)
-        return hessenberg_eigvals(Hk)
 
 
     def _complement_vector(self, Vk: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -61,7 +61,7 @@ __all__ = [
 #: Eigenvector matrices with a 1-norm condition number above this use the Schur form instead.
 _MODAL_COND_MAX = 1e8
 #: At most this many pole frequencies (the highest isolated resonances) are evaluated as candidates.
-_MAX_POLE_CANDIDATES = 48
+_MAX_POLE_CANDIDATES = 24
 #: From this state dimension on, the factorisation tries the closed-form real modal route and uses
 #: an LU-based condition estimate (below it, plain dense calls have less overhead).
 _LARGE_STATES = 40
