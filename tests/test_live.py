@@ -222,3 +222,35 @@ def test_modes_and_bad_arguments(tmp_path: Path) -> None:
     with pytest.raises(KeyError, match="not opened"):
         sink.write_block("other", np.zeros((3, 2)))
     sink.close()
+
+
+KILLED_WRITER = """
+import sys
+import numpy as np
+from labrig.live import RerunSink
+sink = RerunSink(sys.argv[1], batch_s=0.01)
+sink.open_stream("sensors", ["sensor"], ["V"], 1000.0)
+k = 0
+while True:
+    sink.write_block("sensors", np.arange(k, k + 100, dtype=float)[:, None])
+    k += 100
+    sink.recording.flush()
+    print(k, flush=True)
+"""
+
+
+def test_recording_of_a_killed_process_reads_back_up_to_its_last_flush(tmp_path: Path) -> None:
+    import signal as sig
+    import subprocess
+
+    path = tmp_path / "killed.rrd"
+    child = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(path)],
+                             stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    flushed = [int(child.stdout.readline()) for _ in range(5)]
+    child.send_signal(sig.SIGKILL)
+    flushed += [int(x) for x in child.communicate(timeout=10)[0].split()]
+    with pytest.warns(Warning, match="no footer"):  # the writer never closed the file
+        _, v = scalars(read_rrd(path)["/rig/sensor"])
+    assert len(v) >= flushed[-1]
+    np.testing.assert_array_equal(v, np.arange(len(v), dtype=float))
