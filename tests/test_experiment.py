@@ -17,7 +17,7 @@ import control
 import h5py
 import numpy as np
 import pytest
-from test_live import read_rrd, scalars
+from test_live import blueprint_view_names, read_rrd, scalars
 
 from labrig.experiment import Experiment, new_run_id
 from labrig.rig import Rig
@@ -320,3 +320,21 @@ def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complet
         assert f["events"][-1]["kind"].decode() == "safe_stop"
     with open_run(path) as back:
         assert back.effective_status == "aborted"
+
+
+def test_plate_run_gets_the_5x5_rms_view_of_what_the_run_file_holds(tmp_path: Path) -> None:
+    with Rig.open("plate", backend="sim") as rig:
+        n = int(round(1.2 * rig.sample_rate_hz))
+        drive = {"act13": 30.0 * np.sin(2 * np.pi * 10.533 * np.arange(n) / rig.sample_rate_hz)}
+        with Experiment("plate-rms", rig=rig, out=tmp_path) as run:
+            rig.acquire(n_samples=n, excitation=drive)
+    with open_run(run.path) as back:
+        y = back.streams["sensors"].data
+        fs = back.streams["sensors"].sample_rate_hz
+    data = read_rrd(run.rrd_path)
+    (tensor,) = data["/grid/rms"]["Tensor:data"]
+    window = int(round(fs))
+    last = int(round(data["/grid/rms"]["time"][0] * 1e-9 * fs))
+    expected = np.sqrt(np.mean(y[last + 1 - window : last + 1] ** 2, axis=0)).reshape(5, 5)
+    np.testing.assert_allclose(np.reshape(tensor[0]["buffer"], (5, 5)), expected, rtol=1e-12)
+    assert "RMS per patch (5 x 5)" in blueprint_view_names(run.rrd_path)
