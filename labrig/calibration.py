@@ -71,7 +71,7 @@ class FrontEnd:
 
     @property
     def time_constant_s(self) -> float:
-        """Time constant of the high-pass (s): ``R C_patch``, or ``R_f C_f`` for a charge amplifier."""
+        """Time constant of the high-pass (s): ``R C_patch``, or ``R_f C_f`` (charge amplifier)."""
         if self.kind == "charge":
             return self.feedback_resistance_ohm * self.feedback_capacitance_f
         return self.input_impedance_ohm * self.patch_capacitance_f
@@ -214,7 +214,8 @@ class _Checker:
             self.fail(where, "a table", value)
         return value
 
-    def keys(self, table: dict, where: str, known: tuple[str, ...], tables_ok: bool = False) -> None:
+    def keys(self, table: dict, where: str, known: tuple[str, ...],
+             tables_ok: bool = False) -> None:
         for key, value in table.items():
             if key in known or (tables_ok and isinstance(value, dict)):
                 continue

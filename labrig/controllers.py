@@ -65,7 +65,8 @@ class StateSpaceController:
             raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
         if not sys.dt or sys.dt is True:
             raise ValueError("sys must be discrete with a sample time in seconds (dt > 0); "
-                             "discretise it with control.c2d or StateSpaceController.from_continuous")
+                             "discretise it with control.c2d or "
+                             "StateSpaceController.from_continuous")
         if not (ramp_s >= 0 and np.isfinite(ramp_s)):
             raise ValueError(f"ramp_s must be a non-negative number of seconds, got {ramp_s!r}")
         self.sys = sys

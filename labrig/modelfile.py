@@ -2,8 +2,8 @@
 
 A model is a group holding datasets ``A``, ``B``, ``C``, ``D`` and attributes ``dt`` (seconds,
 0.0 for a continuous model), ``input_names`` and ``output_names`` (string arrays), plus any extra
-attributes. A reference ``"file.h5:/results/models/beam14"`` names a group inside a file; a bare path
-means the file's root group. Run files store models with the same layout under
+attributes. A reference ``"file.h5:/results/models/beam14"`` names a group inside a file; a bare
+path means the file's root group. Run files store models with the same layout under
 ``/results/models/<name>``.
 """
 
@@ -43,7 +43,7 @@ def write_statespace_group(group: h5py.Group, sys: control.StateSpace, **attrs: 
     if not isinstance(sys, control.StateSpace):
         raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
     if sys.dt is True:
-        raise ValueError("sys has an unspecified sample time (dt=True); give it a number of seconds")
+        raise ValueError("sys has an unspecified sample time (dt=True); give it in seconds")
     for name, value in zip("ABCD", (sys.A, sys.B, sys.C, sys.D), strict=True):
         if name in group:
             del group[name]

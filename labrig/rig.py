@@ -4,8 +4,8 @@
 names (or the simulator, ``backend="sim"``), and gives:
 
 - channels by logical name (``rig.actuators``, ``rig.sensors``), commands in volts at the patches
-  (the amplifier gain is divided out before the DAQ), readings in the sensors' units (the front end's
-  pass-band gain and the sensitivity are divided out);
+  (the amplifier gain is divided out before the DAQ), readings in the sensors' units (the front
+  end's pass-band gain and the sensitivity are divided out);
 - safety: every command is clamped to the calibration's ``limits_v`` (counted, and reported to the
   sinks as a ``"clamp"`` event); a sensor over-range or an amplifier fault stops the run with the
   outputs at zero and raises :class:`labrig.errors.SafetyError`; leaving the ``with`` block, by any
@@ -30,7 +30,7 @@ from drivers.base import ChannelSpec, DriverError, Timing, TimingMode
 from labrig.calibration import Calibration, Sensor, find_calibration, load_calibration
 from labrig.errors import ConfigError, LabrigError, SafetyError
 
-DEFAULT_BLOCK_S = 0.05
+DEFAULT_BLOCK_S = 0.1
 
 
 def sensor_front_end(sensor: Sensor) -> control.StateSpace:
@@ -99,7 +99,7 @@ class Acquisition:
         return self.actuators[:, self.actuator_names.index(name)]
 
     def summary(self) -> list[dict[str, Any]]:
-        """Per channel: name, kind, unit, mean, rms, min, max (and clamped samples for actuators)."""
+        """Per channel: name, kind, unit, mean, rms, min, max (and clamped count, actuators)."""
         rows = []
         for kind, names, units, data in (
             ("sensor", self.sensor_names, self.sensor_units, self.sensors),
@@ -122,11 +122,11 @@ def _load_backend(name: str, cal: Calibration, key: str) -> Any:
     try:
         return registry.get(name)
     except KeyError:
-        raise ConfigError(cal.path, key, f"one of the known backends ({', '.join(registry.available())})",
-                          name) from None
+        known = ", ".join(registry.available())
+        raise ConfigError(cal.path, key, f"one of the known backends ({known})", name) from None
     except ImportError as exc:
-        raise ConfigError(cal.path, key, "a backend whose module can be imported", f"{name}: {exc}") \
-            from None
+        raise ConfigError(cal.path, key, "a backend whose module can be imported",
+                          f"{name}: {exc}") from None
 
 
 class Rig:
@@ -321,9 +321,9 @@ class Rig:
     def _trip(self, kind: str, message: str, t: float | None) -> None:
         self.safe_stop()
         self.event(kind, message + "; outputs zeroed, amplifier disabled", t)
-        raise SafetyError(f"rig {self.name!r}: {message} at t = {self.time_s if t is None else t:.4f}"
-                          " s; the run was stopped with the outputs at zero and the amplifier "
-                          "disabled")
+        when = self.time_s if t is None else t
+        raise SafetyError(f"rig {self.name!r}: {message} at t = {when:.4f} s; the run was "
+                          "stopped with the outputs at zero and the amplifier disabled")
 
     def safe_stop(self) -> None:
         """Drive every output to 0 V, stop the clock and disable the amplifiers (idempotent)."""

@@ -27,7 +27,8 @@ def test_the_shipped_calibrations_load_with_their_channel_maps() -> None:
     plate = load_calibration(find_calibration("plate"))
     assert list(plate.actuators) == [f"act{i:02d}" for i in range(1, 26)]
     assert list(plate.sensors) == [f"sen{i:02d}" for i in range(1, 26)]
-    assert [plate.sensors[f"sen{i:02d}"].daq_channel for i in (1, 13, 25)] == ["ai0", "ai12", "ai24"]
+    channels = [plate.sensors[f"sen{i:02d}"].daq_channel for i in (1, 13, 25)]
+    assert channels == ["ai0", "ai12", "ai24"]
     assert plate.sensors["sen13"].volts_per_unit == pytest.approx(-1.94)
     assert "THIS IS A PLACEHOLDER" in beam.text and "THIS IS A PLACEHOLDER" in plate.text
     assert {"beam", "plate"} <= set(list_calibrations())
@@ -87,7 +88,8 @@ REQUIRED = [
     ("plant",), ("plant", "source"),
 ]
 POSITIVE = [
-    ("rig", "sample_rate_hz"), ("rig", "max_patch_voltage_v"), ("actuators", "act1", "gain_v_per_v"),
+    ("rig", "sample_rate_hz"), ("rig", "max_patch_voltage_v"),
+    ("actuators", "act1", "gain_v_per_v"),
     ("sensors", "sensor", "patch_capacitance_f"), ("sensors", "sensor", "input_impedance_ohm"),
     ("sensors", "sensor", "gain_v_per_v"), ("sensors", "sensor", "sensitivity_v_per_unit"),
     ("amplifier", "sim", "bandwidth_hz"), ("amplifier", "sim", "slew_rate_v_per_s"),
@@ -169,7 +171,8 @@ def bad_calibrations(draw) -> tuple[dict | str, str]:
     return data, ".".join(path)
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case=bad_calibrations())
 def test_every_bad_file_gives_a_config_error_naming_file_and_key(case, tmp_path: Path) -> None:
     data, key = case
@@ -196,7 +199,8 @@ any_value = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.f
                       st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(path=st.sampled_from(_leaves(BASE)), value=any_value)
 def test_any_value_anywhere_loads_or_gives_a_config_error(path, value, tmp_path: Path) -> None:
     data = copy.deepcopy(BASE)

@@ -91,9 +91,9 @@ def test_an_amplifier_fault_stops_the_run_with_outputs_at_zero(tmp_path: Path) -
         rig.sinks.append(sink)
         _stage(rig).inject_fault(Fault.OVER_TEMPERATURE, channels=[1], at_s=0.1)
         with pytest.raises(SafetyError, match="amplifier fault"):
-            rig.acquire(1.0, excitation={"act2": np.full(5000, 10.0)})
+            rig.acquire(1.0, excitation={"act2": np.full(5000, 10.0)}, block_s=0.02)
         _assert_safe(rig)
-        assert rig.time_s == pytest.approx(0.1, abs=0.06)
+        assert rig.time_s == pytest.approx(0.12, abs=1e-9)  # end of the block holding 0.1 s
     assert "amplifier_fault" in sink.kinds()
 
 
@@ -132,7 +132,8 @@ def test_voltage_mode_front_end_is_a_high_pass_at_one_over_2_pi_r_c(tmp_path: Pa
         acq = rig.acquire(n_samples=8000, excitation={"act1": 40 * np.sin(2 * np.pi * f_c * t)})
         measured = rig.measured_plant
     y = acq.sensor("sensor")[4000:]  # after the transient (tau = 50 ms)
-    basis = np.column_stack([np.sin(2 * np.pi * f_c * t[4000:]), np.cos(2 * np.pi * f_c * t[4000:])])
+    phase = 2 * np.pi * f_c * t[4000:]
+    basis = np.column_stack([np.sin(phase), np.cos(phase)])
     amplitude = np.hypot(*np.linalg.lstsq(basis, y, rcond=None)[0])
     assert amplitude == pytest.approx(0.05 * 40 / np.sqrt(2), rel=0.01)
     gain = abs(complex(measured(2j * np.pi * f_c)[0, 0]))

@@ -1,4 +1,4 @@
-"""The simulated piezo amplifier: the :class:`drivers.base.Amplifier` that commands a power stage."""
+"""The simulated piezo amplifier: the :class:`drivers.base.Amplifier` commanding a power stage."""
 
 from __future__ import annotations
 

@@ -1,15 +1,16 @@
-"""The simulated DAQ: analog outputs -> power stage -> plant -> sensor noise -> ADC -> analog inputs.
+"""The simulated DAQ: analog outputs -> power stage -> plant -> sensor noise -> ADC -> inputs.
 
 What it models: DAC and ADC range clipping and quantisation (16 bits by default) with per-channel
-over-range flags, seeded Gaussian sensor noise (the same sequence in block and single-point mode), the
-power stage (:class:`drivers.sim.power.PowerStage`), one sample of input-to-output latency in
-single-point mode (a value written after reading sample ``k`` reaches the patches at tick ``k + 1``),
-and two clock modes: as fast as possible, or paced to the wall clock with late samples counted.
+over-range flags, seeded Gaussian sensor noise (the same sequence in block and single-point mode),
+the power stage (:class:`drivers.sim.power.PowerStage`), one sample of input-to-output latency in
+single-point mode (a value written after reading sample ``k`` reaches the patches at tick
+``k + 1``), and two clock modes: as fast as possible, or paced to the wall clock with late samples
+counted.
 
-In block mode (``FINITE`` / ``CONTINUOUS``) the output sample written at position ``k`` of the output
-stream drives tick ``k``; reads consume the queue, and once it runs dry the last value is held (as a
-DAC holds its last code); such samples are counted in ``output_underflow_samples``. The plant's state
-persists across stop and start (simulated time stands still while the clock is stopped).
+In block mode (``FINITE`` / ``CONTINUOUS``) the output sample written at position ``k`` of the
+output stream drives tick ``k``; reads consume the queue, and once it runs dry the last value is
+held (as a DAC holds its last code); such samples are counted in ``output_underflow_samples``. The
+plant's state persists across stop and start (simulated time stands still while stopped).
 """
 
 from __future__ import annotations
@@ -66,11 +67,17 @@ class Converter:
                                self.low.tolist(), strict=True))
 
     def convert(self, values_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Quantise a block ``(N, channels)``; returns the volts and per-channel over-range flags."""
-        code = np.rint(values_v * self.inv_lsb + self.offset)
-        over = np.any((code < 0.0) | (code > self.max_code), axis=0)
-        np.clip(code, 0.0, self.max_code, out=code)
-        return code * self.lsb_v + self.low, over
+        """Quantise a block ``(N, channels)``; returns the volts and per-channel over-range."""
+        code = values_v * self.inv_lsb
+        code += self.offset
+        np.rint(code, out=code)
+        over = (code.min(axis=0) < 0.0) | (code.max(axis=0) > self.max_code)
+        if over.any():
+            np.maximum(code, 0.0, out=code)
+            np.minimum(code, self.max_code, out=code)
+        code *= self.lsb_v
+        code += self.low
+        return code, over
 
     def convert_sample(self, values_v: np.ndarray, out: np.ndarray | None = None) -> bool:
         """Quantise one sample into ``out`` (default :attr:`sample`); returns whether any channel
@@ -171,12 +178,13 @@ def _shaped(a: Any, b: Any, c: Any, d: Any) -> tuple[np.ndarray, ...]:
 class SimDaq(Daq):
     """A simulated DAQ wired to a state-space plant.
 
-    ``plant``: a ``control.StateSpace`` or any object with ``A, B, C, D, dt`` (or a mapping with keys
-    ``a, b, c, d, dt``), continuous (``dt = 0``) or discrete; its inputs are volts at the patches,
-    its outputs volts at the ADC terminals. ``ao_channels`` name the DAQ outputs driving the first
-    ``len(ao_channels)`` plant inputs through :attr:`power_stage` (further plant inputs are held at
-    zero); ``ai_channels`` name the plant outputs in order. ``noise_rms_v`` is the sensor noise
-    (scalar or per output), ``seed`` its random seed, ``resolution_bits`` the converters' resolution.
+    ``plant``: a ``control.StateSpace`` or any object with ``A, B, C, D, dt`` (or a mapping with
+    keys ``a, b, c, d, dt``), continuous (``dt = 0``) or discrete; its inputs are volts at the
+    patches, its outputs volts at the ADC terminals. ``ao_channels`` name the DAQ outputs driving
+    the first ``len(ao_channels)`` plant inputs through :attr:`power_stage` (further plant inputs
+    are held at zero); ``ai_channels`` name the plant outputs in order. ``noise_rms_v`` is the
+    sensor noise (scalar or per output), ``seed`` its random seed, ``resolution_bits`` the
+    converters' bits.
 
     Example:
         >>> import control
@@ -246,7 +254,8 @@ class SimDaq(Daq):
             if abs(self._dt * rate_hz - 1.0) > 1e-9:
                 raise DriverError(
                     f"the plant is discrete with dt = {self._dt} s but the clock runs at "
-                    f"{rate_hz} Hz (dt = {1.0 / rate_hz} s); give a continuous plant or match rates")
+                    f"{rate_hz} Hz (dt = {1.0 / rate_hz} s); give a continuous plant or match "
+                    "the rates")
             ad, bd = self._a, self._b
         plant = DiscretePlant(ad, bd, self._c, self._d)
         if self.plant is not None:
@@ -396,7 +405,8 @@ class SimAnalogInput(AnalogInput):
         return buffer.shape[0]
 
     def read_sample(self) -> np.ndarray:
-        """One sample per channel (single-point mode); an internal buffer valid until the next read."""
+        """One sample per channel (single-point mode): an internal buffer, valid until the next
+        read."""
         if not self._single_point:
             raise DriverError("read_sample() needs SINGLE_POINT timing")
         y = self._daq._tick_sample()

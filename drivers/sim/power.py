@@ -165,7 +165,7 @@ class PowerStage:
 
     # -- enable, faults ------------------------------------------------------------------------
     def enable(self, channels: ChannelSelector = None) -> None:
-        """Enable channels (all by default); a faulted channel stays off until :meth:`clear_faults`."""
+        """Enable channels (all by default); a faulted one stays off until :meth:`clear_faults`."""
         for i in self._channel_indices(channels):
             self.enabled[i] = True
         self._update_active()
@@ -252,7 +252,7 @@ class PowerStage:
         return result
 
     def process(self, command_v: np.ndarray) -> np.ndarray:
-        """A block of DAQ outputs ``command_v`` (shape ``(N, channels)``) to patch volts (new array)."""
+        """A block of DAQ outputs ``command_v`` (``(N, channels)``) to patch volts (a new array)."""
         command_v = np.asarray(command_v, dtype=float)
         n = command_v.shape[0]
         out = np.empty_like(command_v)
@@ -282,7 +282,8 @@ class PowerStage:
             if np.any(np.abs(steps) > self._slew_step):
                 source = self._slew_limited(source)
             self._slew_v[:] = source[-1] * active
-        out = np.clip(source, self._low, self._high)
+        out = np.minimum(source, self._high)
+        np.maximum(out, self._low, out=out)
         if not self._all_active:
             out *= active
         self.output_v[:] = out[-1]

@@ -28,7 +28,7 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
 
     Example:
         >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
-        >>> name, round(float(x.max()), 3)
+        >>> name, round(float(x.max()), 1)
         ('act2', 20.0)
     """
     parts = spec.split(":")

@@ -1,0 +1,72 @@
+"""Single-point loop on the simulated beam: read one sample -> 5th-order controller -> write one.
+
+Per-iteration cost of ``labrig.loop.run_loop`` (the simulated DAQ tick with power stage, plant,
+noise and converters; the rig's scaling, clamping and block logging; the controller) against the
+anchor measured in the same run: a bare numpy state-space step of the same 5th-order controller
+(``x = A x + B y; u = C x + D y`` with ``np.dot``) in a Python loop. Target: under 20 us an
+iteration (a 10 kHz loop with 5x headroom). Run: ``python benchmarks/bench_single_point.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import control
+import numpy as np
+
+from labrig.controllers import StateSpaceController
+from labrig.loop import run_loop
+from labrig.rig import Rig
+
+TARGET_US = 20.0
+
+
+def controller(rate_hz: float) -> control.StateSpace:
+    rng = np.random.default_rng(5)
+    sys = control.drss(5, 1, 1)
+    while np.max(np.abs(np.linalg.eigvals(sys.A))) > 0.99:
+        sys = control.drss(5, 1, 1)
+    return control.ss(sys.A, sys.B, 1e-3 * sys.C * rng.uniform(0.5, 1.0), 0.0, 1 / rate_hz,
+                      inputs=["sensor"], outputs=["act1"])
+
+
+def bare_step(sys: control.StateSpace, n: int) -> float:
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    x = np.zeros(a.shape[0])
+    y = np.zeros(1)
+    start = time.perf_counter()
+    for _ in range(n):
+        u = np.dot(c, x) + np.dot(d, y)
+        x = np.dot(a, x) + np.dot(b, y)
+        y[0] = u[0]
+    return (time.perf_counter() - start) / n
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--iterations", type=int, default=100_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    n = args.iterations
+    with Rig.open("beam", backend="sim") as rig:
+        sys = controller(rig.sample_rate_hz)
+        best, compute = np.inf, np.inf
+        for _ in range(args.repeats):
+            ctl = StateSpaceController(sys, ramp_s=0.0)
+            start = time.perf_counter()
+            res = run_loop(rig, ctl, n_samples=n, excitation={"act2": np.full(n, 5.0)})
+            wall = (time.perf_counter() - start) / n
+            if wall < best:
+                best, compute = wall, res.compute_us_mean
+    anchor = min(bare_step(sys, n) for _ in range(args.repeats))
+    print(f"simulated beam at {rig.sample_rate_hz:g} Hz, {n} iterations, 5th-order controller")
+    print(f"anchor: bare numpy state-space step: {anchor * 1e6:.2f} us/iteration")
+    print(f"run_loop: {best * 1e6:.2f} us/iteration in all ({compute:.2f} us from the sample's "
+          f"arrival to the write); ratio to target {best * 1e6 / TARGET_US:.2f} "
+          f"(below 1 meets it), to anchor {best / anchor:.2f}")
+    print(f"a paced loop at 10 kHz would leave {100e-6 / best:.1f}x headroom")
+
+
+if __name__ == "__main__":
+    main()
