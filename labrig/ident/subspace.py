@@ -15,7 +15,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import linalg
 
-from labrig.ident._filter import regress_bdx0
+from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
 
 __all__ = ["SubspaceResult", "n4sid"]
@@ -88,14 +88,14 @@ def n4sid(
     ``Yf /_Uf Wp`` (Van Overschee & De Moor 1994); ``"cva"``: ``L32`` weighted on the left by the
     inverse square root of the future-output covariance (Larimore 1990). ``A`` and ``C`` follow
     from its shift invariance; ``B``, ``D`` and ``x0`` from linear least squares on the simulation
-    error; ``K`` from the Riccati equation with noise covariances estimated from the Kalman state
-    sequence. Data are scaled to unit variance per channel internally.
+    error; ``K`` by the two-stage regression of Hannan & Rissanen on the simulation error. Data
+    are scaled to unit variance per channel internally.
 
     Sampling much faster than the slowest mode puts its poles near ``z = 1``, where a short
     horizon cannot tell them apart from noise. ``decimation = q > 1`` estimates ``A`` and ``C``
     from the data low-pass filtered and decimated by ``q`` (:meth:`IdData.decimate`), maps the
-    poles back with the principal ``q``-th matrix root, and then fits ``B``, ``D`` and ``x0`` at the
-    full rate (``K`` is then zero). Modes above 0.8 of the decimated Nyquist frequency are lost.
+    poles back with the principal ``q``-th matrix root, and then fits ``B``, ``D``, ``x0`` and ``K``
+    at the full rate. Modes above 0.8 of the decimated Nyquist frequency are lost.
 
     Args:
         data: estimation record.
@@ -141,19 +141,12 @@ def n4sid(
     u, y = data.u / su, data.y / sy
     if decimation > 1:
         slow = IdData(u, y, data.dt).decimate(int(decimation))
-        A, C, s, nx, _ = _observability(slow.u, slow.y, p, f, nx, weighting, max_order)
+        A, C, s, nx = _observability(slow.u, slow.y, p, f, nx, weighting, max_order)
         A = _matrix_root(A, int(decimation))
-        K = None
     else:
-        A, C, s, nx, extra = _observability(u, y, p, f, nx, weighting, max_order)
-        K = extra
+        A, C, s, nx = _observability(u, y, p, f, nx, weighting, max_order)
     B, D, x0 = regress_bdx0(A, C, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
-    if K is None:
-        K = np.zeros((nx, ny))
-    else:
-        gamma, theta, wp = K
-        j = wp.shape[0]
-        K = _kalman_gain(A, B, C, D, gamma, theta, wp, u[p: p + j], y[p: p + j])
+    K = _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * p)
 
     B_out = B / su[None, :]
     C_out = C * sy[:, None]
@@ -180,7 +173,7 @@ def _lower_factor(h: np.ndarray) -> np.ndarray:
 
 
 def _observability(u, y, p, f, nx, weighting, max_order):
-    """A, C, singular values, order and (Gamma, L32 L22^-1, Wp) from scaled data."""
+    """A, C, singular values and order from scaled data."""
     nu, ny = u.shape[1], y.shape[1]
     j = u.shape[0] - p - f + 1
     rows = (p + f) * (nu + ny)
@@ -214,7 +207,7 @@ def _observability(u, y, p, f, nx, weighting, max_order):
         gamma = w1_inv @ gamma
     C = gamma[:ny]
     A = linalg.lstsq(gamma[:-ny], gamma[ny:], check_finite=False)[0]
-    return A, C, s, int(nx), (gamma, theta, wp)
+    return A, C, s, int(nx)
 
 
 def _matrix_root(A: np.ndarray, q: int) -> np.ndarray:
@@ -225,22 +218,30 @@ def _matrix_root(A: np.ndarray, q: int) -> np.ndarray:
     return np.real(V @ np.diag(root) @ np.linalg.inv(V))
 
 
-def _kalman_gain(A, B, C, D, gamma, theta, wp, u, y) -> np.ndarray:
-    """Steady Kalman gain from covariances of the state-sequence residuals (Van Overschee & De
-    Moor 1996, section 4.3); zero when the Riccati equation has no stabilising solution."""
-    nx, ny = A.shape[0], C.shape[0]
-    x = linalg.lstsq(gamma, theta @ wp.T, check_finite=False)[0]  # (nx, j) Kalman states
-    w = x[:, 1:] - A @ x[:, :-1] - B @ u[:-1].T
-    v = y.T - C @ x - D @ u.T
-    n = w.shape[1]
-    q = w @ w.T / n
-    s = w @ v[:, :-1].T / n
-    r = v @ v.T / v.shape[1]
-    try:
-        P = linalg.solve_discrete_are(A.T, C.T, q, r, s=s)
-        K = (A @ P @ C.T + s) @ np.linalg.inv(C @ P @ C.T + r)
-    except (np.linalg.LinAlgError, ValueError):
+def _innovations_gain(A, B, C, D, x0, u, y, ar_order: int) -> np.ndarray:
+    """Innovations gain K for fixed (A, B, C, D) by the two-stage method of Hannan & Rissanen
+    (1982), "Recursive estimation of mixed autoregressive-moving average order": a long vector AR
+    model of the simulation error ``v = y - y_sim`` estimates the innovations ``e``; then
+    ``v = C (qI - A)^-1 K e + e`` is linear in K. K is halved until ``A - K C`` is stable."""
+    n, ny = y.shape
+    nx = A.shape[0]
+    v = y - simulate(A, B, C, D, u, x0)
+    na = int(ar_order)
+    if n < 4 * na * ny + 10:
         return np.zeros((nx, ny))
-    if not np.all(np.isfinite(K)) or np.max(np.abs(np.linalg.eigvals(A - K @ C))) >= 1:
-        return np.zeros((nx, ny))
-    return K
+    lagged = np.concatenate([v[na - k - 1: n - k - 1] for k in range(na)], axis=1)
+    coef = linalg.lstsq(lagged, v[na:], check_finite=False)[0]
+    e = np.zeros_like(v)
+    e[na:] = v[na:] - lagged @ coef
+    mf = ModalFilter(A, C)
+    blocks = [mf.responses(e[:, o]) for o in range(ny)]  # each (ny, n, nx): column m -> K[m, o]
+    phi = np.concatenate(blocks, axis=2)[:, na:, :]  # (ny, n - na, nx * ny)
+    target = (v - e)[na:]
+    theta = linalg.lstsq(phi.transpose(1, 0, 2).reshape(-1, nx * ny), target.reshape(-1),
+                         check_finite=False)[0]
+    K = theta.reshape(ny, nx).T
+    for _ in range(30):
+        if np.all(np.isfinite(K)) and np.max(np.abs(np.linalg.eigvals(A - K @ C))) < 1.0:
+            return K
+        K = 0.5 * K
+    return np.zeros((nx, ny))
