@@ -150,3 +150,10 @@ def test_overlapping_patches_on_one_face_are_refused():
     with pytest.raises(ValueError, match="overlap on the top face"):
         plate(patches=(PlatePatch("a", "actuator", 0.1, 0.1),
                        PlatePatch("b", "actuator", 0.11, 0.1)))
+
+
+def test_free_plate_has_three_rigid_modes_in_the_sparse_solver():
+    lam = _lambda({}, 12, 5)  # 676 DOF: the Lanczos path, not the dense one
+    assert np.all(lam[:3] < 1e-3)
+    # first elastic modes of the free square plate, Leissa (1969), nu = 0.3: 13.47, 19.60
+    np.testing.assert_allclose(lam[3:5], [13.47, 19.60], rtol=5e-3)

@@ -84,15 +84,17 @@ def _normalise(phi: np.ndarray, M: sp.spmatrix) -> np.ndarray:
 
 
 def lowest_modes(
-    K: sp.spmatrix, M: sp.spmatrix, n_modes: int, *, shift_rad_s: float = 2 * np.pi * 1e-3
+    K: sp.spmatrix, M: sp.spmatrix, n_modes: int, *, shift_rad_s: float = 2 * np.pi * 0.1
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``n_modes`` lowest modes of ``K phi = omega^2 M phi``.
 
-    Dense LAPACK below ``DENSE_LIMIT`` DOFs, otherwise implicitly restarted Lanczos in shift-invert
-    mode (ARPACK through ``scipy.sparse.linalg.eigsh``; Grimes, Lewis and Simon 1994, "A shifted
-    block
-    Lanczos algorithm for solving sparse symmetric generalized eigenproblems") about
-    ``-shift_rad_s^2``, with a sparse LU of ``K + shift^2 M``.
+    Dense LAPACK below ``DENSE_LIMIT`` DOFs, otherwise implicitly restarted Lanczos in
+    shift-invert mode (Ericsson and Ruhe 1980, "The spectral transformation Lanczos method for the
+    numerical solution of large sparse generalized symmetric eigenvalue problems"; ARPACK through
+    ``scipy.sparse.linalg.eigsh``) about ``-shift_rad_s^2``, with a sparse LU of
+    ``K + shift^2 M`` and a fixed start vector. The default shift (0.1 Hz) lies well below the
+    rigs' first modes and keeps ``K + shift^2 M`` well conditioned when the structure has
+    rigid-body modes (a much smaller shift loses modes of a free plate).
 
     Returns:
         ``(omega_rad_s (r,), Phi (n, r))``, ascending, Phi mass-normalised with its largest
@@ -111,11 +113,9 @@ def lowest_modes(
     if n <= DENSE_LIMIT or n_modes >= n - 1:
         lam, phi = la.eigh(_dense(K), _dense(M), subset_by_index=(0, n_modes - 1))
     else:
-        sigma = -(shift_rad_s**2)
-        lu = spla.splu((K - sigma * M).tocsc())
-        op = spla.LinearOperator((n, n), matvec=lu.solve, dtype=float)
         v0 = np.random.default_rng(0).standard_normal(n)  # reproducible runs
-        lam, phi = spla.eigsh(K, n_modes, M, sigma=sigma, which="LM", OPinv=op, v0=v0)
+        lam, phi = spla.eigsh(K.tocsr(), n_modes, M.tocsr(), sigma=-(shift_rad_s**2),
+                              which="LM", v0=v0)
         order = np.argsort(lam)
         lam, phi = lam[order], phi[:, order]
     omega = np.sqrt(np.clip(lam, 0.0, None))
