@@ -59,13 +59,21 @@ _OTHER_KEYS = {"backend", "interface", "channel", "bitrate", "bus_options", "log
                "sim_node", "channels"}
 
 
-def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
-    """Open the CAN amplifier described by the calibration's ``[amplifier]`` table.
+TABLE = "[amplifier.canamp]"
 
-    ``context``: ``channels`` (the amplifier's logical channel names, else
-    ``settings["channels"]``), ``daq`` (with ``simulate_node``, the simulated node drives
-    ``daq.power_stage`` when it has one), ``run_path`` (with ``log``, the traffic log is written
-    next to it), ``on_fault`` (the hook).
+
+def _bad(key: str, expected: str, got: Any) -> ValueError:
+    return ValueError(f"{TABLE} {key}: expected {expected}, got {got!r}")
+
+
+def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
+    """Open the CAN amplifier described by the calibration's ``[amplifier.canamp]`` table.
+
+    ``context`` (what ``labrig.rig`` passes): ``channels`` (the amplifier's logical channel
+    names, else ``settings["channels"]``), ``gains_v_per_v`` and ``limits_v`` (per channel, from
+    the actuators; the settings' ``gain_v_per_v`` / ``limits_v`` take precedence), ``daq`` (with
+    ``simulate_node``, the simulated node drives ``daq.power_stage`` when it has one),
+    ``run_path`` (with ``log``, the traffic log is written next to it), ``on_fault`` (the hook).
     Bad settings raise ``ValueError`` naming the key.
 
     Example::
@@ -74,61 +82,47 @@ def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
         >>> #                 "limits_v": [-50, 150]}, channels=["act1", "act2"])
     """
     if not isinstance(settings, dict):
-        raise TypeError(f"settings must be a dict (the [amplifier] table), got {type(settings)}")
+        raise TypeError(f"settings must be a dict (the {TABLE} table), got {type(settings)}")
     unknown = sorted(set(settings) - set(_DRIVER_KEYS) - _OTHER_KEYS)
     if unknown:
         known = sorted(set(_DRIVER_KEYS) | _OTHER_KEYS)
-        raise ValueError(f"[amplifier] unknown keys {unknown} for backend canamp; known: {known}")
+        raise ValueError(f"{TABLE} unknown keys {unknown} for backend canamp; known: {known}")
     channels = context.get("channels") or settings.get("channels")
     if not channels or isinstance(channels, str):
-        raise ValueError("[amplifier] channels: expected a list of channel names (from the rig's "
-                         f"channel map or the key 'channels'), got {channels!r}")
+        raise _bad("channels", "a list of channel names (the rig's actuators or the key "
+                   "'channels')", channels)
     interface = settings.get("interface")
     if not isinstance(interface, str) or not interface:
-        raise ValueError("[amplifier] interface: expected a python-can interface name such as "
-                         f"'socketcan', 'pcan', 'kvaser' or 'virtual', got {interface!r}")
+        raise _bad("interface", "a python-can interface name such as 'socketcan', 'pcan', "
+                   "'kvaser' or 'virtual'", interface)
     channel = settings.get("channel")
     bitrate = settings.get("bitrate", 1_000_000)
     if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:
-        raise ValueError(
-            f"[amplifier] bitrate: expected a positive integer (bit/s), got {bitrate!r}"
-        )
+        raise _bad("bitrate", "a positive integer (bit/s)", bitrate)
     bus_options = settings.get("bus_options", {})
     if not isinstance(bus_options, dict):
-        raise ValueError(f"[amplifier] bus_options: expected a table, got {bus_options!r}")
+        raise _bad("bus_options", "a table of python-can bus arguments", bus_options)
     log = settings.get("log", "none")
     if log not in ("none", "blf", "asc"):
-        raise ValueError(f"[amplifier] log: expected 'blf', 'asc' or 'none', got {log!r}")
+        raise _bad("log", "'blf', 'asc' or 'none'", log)
     options = {key: settings[key] for key in _DRIVER_KEYS if key in settings}
+    if "gain_v_per_v" not in options and context.get("gains_v_per_v") is not None:
+        options["gain_v_per_v"] = context["gains_v_per_v"]
+    if "limits_v" not in options and context.get("limits_v") is not None:
+        options["limits_v"] = context["limits_v"]
     for key in ("node_channels", "gain_v_per_v", "limits_v"):
         if key in options and isinstance(options[key], str):
-            raise ValueError(f"[amplifier] {key}: expected {_DRIVER_KEYS[key]}, got "
-                             f"{options[key]!r}")
+            raise _bad(key, _DRIVER_KEYS[key], options[key])
     if "on_fault" in context:
         options["on_fault"] = context["on_fault"]
 
     node = None
     if settings.get("simulate_node", False):
         if interface != "virtual":
-            raise ValueError("[amplifier] simulate_node: a simulated node runs only on the "
-                             f"'virtual' interface, got interface {interface!r}")
-        node_settings = settings.get("sim_node", {})
-        if not isinstance(node_settings, dict) or set(node_settings) - _SIM_NODE_KEYS:
-            raise ValueError(f"[amplifier.sim_node]: expected a table with keys from "
-                             f"{sorted(_SIM_NODE_KEYS)}, got {node_settings!r}")
-        stage = getattr(context.get("daq"), "power_stage", None)
-        node_channels = node_settings.get("channels")
-        if node_channels is None and stage is None:
-            node_channels = max(options.get("node_channels", range(len(channels)))) + 1
-        node = SimAmplifierNode(
-            channel, interface="virtual", node_id=options.get("node_id", 1),
-            channels=node_channels,
-            status_period_s=options.get("status_period_s", 0.02),
-            heartbeat_period_s=options.get("heartbeat_period_s", 0.05),
-            power_stage=stage,
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in node_settings.items()
-               if k != "channels"},
-        ).start()
+            raise _bad("simulate_node", "true only with interface = 'virtual' (a simulated node "
+                       "never goes on a real bus)", f"interface {interface!r}")
+        node = _start_sim_node(settings.get("sim_node", {}), channel, options, len(channels),
+                               getattr(context.get("daq"), "power_stage", None))
     try:
         amp = CanAmplifier.open(interface=interface, channel=channel, bitrate=bitrate,
                                 channels=list(channels), bus_options=bus_options,
@@ -142,3 +136,20 @@ def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
     if amp.log_format is not None and run_path is not None:
         amp.log_traffic(run_path, amp.log_format)
     return amp
+
+
+def _start_sim_node(table: Any, channel: Any, options: dict, n_channels: int,
+                    stage: Any) -> SimAmplifierNode:
+    if not isinstance(table, dict) or set(table) - _SIM_NODE_KEYS:
+        raise ValueError(f"{TABLE[:-1]}.sim_node]: expected a table with keys from "
+                         f"{sorted(_SIM_NODE_KEYS)}, got {table!r}")
+    node_channels = table.get("channels")
+    if node_channels is None and stage is None:
+        node_channels = max(options.get("node_channels", range(n_channels))) + 1
+    extra = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()
+             if k != "channels"}
+    return SimAmplifierNode(
+        channel, interface="virtual", node_id=options.get("node_id", 1), channels=node_channels,
+        status_period_s=options.get("status_period_s", 0.02),
+        heartbeat_period_s=options.get("heartbeat_period_s", 0.05), power_stage=stage, **extra,
+    ).start()

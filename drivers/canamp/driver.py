@@ -173,6 +173,9 @@ class CanAmplifier(Amplifier):
         self.on_fault = on_fault
         self._own_bus = own_bus
         self.sim_node = sim_node
+        #: The traffic-log format the settings ask for ("blf", "asc") or None; whoever knows the
+        #: run file passes it to :meth:`log_traffic`.
+        self.log_format: str | None = None
         self._envelope_v = envelope
         self._gain = np.ones(n)
         self._limits = envelope.copy()
