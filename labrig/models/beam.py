@@ -84,8 +84,7 @@ class BeamModel(PiezoModel):
 
     def force_vector(self, where: object) -> np.ndarray:
         """Load vector (n,) of a unit transverse force (N) at ``where`` = x (m) from the clamp, or a
-        name of ``named_forces``. Between nodes the force is shared by the Hermite shape
-        functions."""
+        name of ``named_forces``. Between nodes the Hermite shape functions share the force."""
         if isinstance(where, str):
             return super().force_vector(where)
         x = float(where)  # type: ignore[arg-type]

@@ -3,13 +3,13 @@ groups (clusters of patches driven by one control signal).
 
 Gramians solve the Lyapunov equations ``A Wc + Wc A' + B B' = 0`` and ``A' Wo + Wo A + C' C = 0``
 (Bartels and Stewart 1972, "Solution of the matrix equation AX + XB = C", through scipy); the
-balanced
-realisation is the square-root method (Laub, Heath, Paige and Ward 1987, "Computation of system
-balancing transformations and other applications of simultaneous diagonalization algorithms"), its
-truncation is balanced truncation (Moore 1981). For lightly damped structures in modal form the
-gramians are almost diagonal, with per-mode values ``||B_r||^2 / (4 b_r Omega_r)`` and
-``||C_r||^2 / (4 b_r Omega_r)`` (Gawronski 2004, "Advanced Structural Dynamics and Active Control of
-Structures", sec. 4.3), which rank modes and actuator clusters without solving a Lyapunov equation.
+balanced realisation is the square-root method (Laub, Heath, Paige and Ward 1987, "Computation of
+system balancing transformations and other applications of simultaneous diagonalization
+algorithms"), its truncation is balanced truncation (Moore 1981). For lightly damped structures in
+modal form the gramians are almost diagonal, with per-mode values ``||B_r||^2 / (4 b_r Omega_r)``
+and ``||C_r||^2 / (4 b_r Omega_r)`` (Gawronski 2004, "Advanced Structural Dynamics and Active
+Control of Structures", sec. 4.3), which rank modes and actuator clusters without solving a Lyapunov
+equation.
 """
 
 from __future__ import annotations

@@ -1,14 +1,12 @@
 """Harwell-Boeing sparse matrix files as ANSYS ``HBMAT`` writes them, and ANSYS ``.mapping`` files.
 
 Format: Duff, Grimes and Lewis (1992), "Users' guide for the Harwell-Boeing sparse matrix
-collection"
-(RAL-92-086): a 4- or 5-line header (title and key; card counts; matrix type and sizes; the four
-Fortran formats of pointers, indices, values and right-hand sides; the right-hand-side header), then
-column pointers, row indices, values and right-hand sides, 1-based, column by column. Symmetric
-(``?SA``) files store one triangle. Values are fixed-width Fortran fields, with ``D`` or ``E``
-exponents, an optional ``kP`` scale factor and the exponent letter dropped for three-digit
-exponents.
-``scipy.io.hb_read`` reads unsymmetric files without right-hand side only.
+collection" (RAL-92-086): a 4- or 5-line header (title and key; card counts; matrix type and sizes;
+the four Fortran formats of pointers, indices, values and right-hand sides; the right-hand-side
+header), then column pointers, row indices, values and right-hand sides, 1-based, column by column.
+Symmetric (``?SA``) files store one triangle. Values are fixed-width Fortran fields, with ``D`` or
+``E`` exponents, an optional ``kP`` scale factor and the exponent letter dropped for three-digit
+exponents. ``scipy.io.hb_read`` reads unsymmetric files without right-hand side only.
 """
 
 from __future__ import annotations

@@ -25,8 +25,7 @@ def _colours(w: np.ndarray) -> np.ndarray:
 
 
 def plate_triangles(model: PlateModel) -> np.ndarray:
-    """Triangle vertex indices (2 * n_elements, 3) over the plate's nodes (node = j * (nx+1) +
-    i)."""
+    """Triangle vertex indices (2 * n_elements, 3) over the nodes, node = j * (nx + 1) + i."""
     nx1, ny1 = model.x_lines_m.size, model.y_lines_m.size
     j, i = np.meshgrid(np.arange(ny1 - 1), np.arange(nx1 - 1), indexing="ij")
     n0 = (j * nx1 + i).ravel()

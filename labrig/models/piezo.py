@@ -2,11 +2,10 @@
 
 A thin patch poled through its thickness (direction 3) with electrodes on both faces is described by
 its short-circuit compliances ``s11E``, ``s12E``, the strain constant ``d31`` and the free
-permittivity
-``eps33T``. Under the beam assumption (stress only along the beam) and the plate assumption (plane
-stress) the constitutive law reduces to the constants below; see IEEE Std 176-1987, "IEEE Standard
-on
-Piezoelectricity", and Preumont (2011), "Vibration Control of Active Structures", ch. 4.
+permittivity ``eps33T``. Under the beam assumption (stress only along the beam) and the plate
+assumption (plane stress) the constitutive law reduces to the constants below; see IEEE Std
+176-1987, "IEEE Standard on Piezoelectricity", and Preumont (2011), "Vibration Control of Active
+Structures", ch. 4.
 """
 
 from __future__ import annotations
@@ -111,8 +110,7 @@ PIC255 = PiezoMaterial(
     name="PIC255",
 )
 """PI Ceramic PIC255 data sheet (d31, s11E, eps33T, density); s12E is not on the sheet and is taken
-as
--0.35 s11E, the Poisson ratio of PZT-5A."""
+as -0.35 s11E, the Poisson ratio of PZT-5A."""
 
 MATERIALS = {"PZT-5A": PZT5A, "PIC255": PIC255}
 """Named presets accepted by ``[plant.material] preset``."""

@@ -1,14 +1,14 @@
 """Kirchhoff plate elements (Bogner-Fox-Schmit) with bonded piezo patches on both faces.
 
 The Bogner-Fox-Schmit rectangle (Bogner, Fox and Schmit 1965, "The generation of interelement-
-compatible stiffness and mass matrices by the use of interpolation formulas") has the DOFs
-``w, w_x, w_y, w_xy`` at its four corners and bicubic Hermite shape functions; it is conforming, so
-its frequencies converge from above. Element matrices are tensor products of 1-D Hermite integrals,
+compatible stiffness and mass matrices by the use of interpolation formulas") has the DOFs ``w, w_x,
+w_y, w_xy`` at its four corners and bicubic Hermite shape functions; it is conforming, so its
+frequencies converge from above. Element matrices are tensor products of 1-D Hermite integrals,
 computed for all elements at once. Where patches cover an element, the section is a laminate
-(classical lamination theory, free in-plane strain: ``D* = D - B A^-1 B``); each patch couples to
-its
-potential through the moment ``e31p (z_m - ...)`` on the curvature ``w_xx + w_yy`` (Preumont 2011,
-"Vibration Control of Active Structures", sec. 4.9), and has the capacitance ``eps33p A_p / h_p``.
+(classical lamination theory, free in-plane strain: ``D* = D - B A^-1 B``). Each patch couples to
+its potential through the moment per volt ``m* = e31p (z_m I - B A^-1) [1, 1, 0]`` acting on the
+curvatures ``(w_xx, w_yy, 2 w_xy)`` over its area, and has the blocked capacitance
+``eps33p A_p / h_p`` (Preumont 2011, "Vibration Control of Active Structures", sec. 4.9).
 """
 
 from __future__ import annotations
@@ -120,8 +120,7 @@ def grid_patches(
     """A regular grid of collocated pairs: actuators ``act01``.. on top, sensors ``sen01``.. below.
 
     Patch centres are the centres of an n_x by n_y partition of the plate; numbering goes row by
-    row,
-    a row being a line of constant y, starting at y = 0 (the clamp in the default plate), x
+    row, a row being a line of constant y, starting at y = 0 (the clamp in the default plate), x
     increasing within a row: number = row * n_x + column + 1.
 
     Example:
@@ -173,8 +172,7 @@ class PlateModel(PiezoModel):
         return np.column_stack([X.ravel(), Y.ravel()])
 
     def deflection(self, u: np.ndarray) -> np.ndarray:
-        """Nodal deflections w (n_nodes,) or (n_nodes, r) from structural DOF vectors (n,) / (n,
-        r)."""
+        """Nodal deflections w, (n_nodes,) or (n_nodes, r), of DOF vectors (n,) or (n, r)."""
         n_nodes = self.x_lines_m.size * self.y_lines_m.size
         full = np.zeros((4 * n_nodes,) + np.shape(u)[1:])
         full[self.free_dofs] = u

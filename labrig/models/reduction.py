@@ -1,14 +1,12 @@
 """From the electromechanical FEM to a reduced state-space model.
 
 Steps: static condensation of the open-circuit sensor potentials (Guyan 1965, "Reduction of
-stiffness
-and mass matrices", applied to the massless electric DOFs), modal reduction to the lowest modes or a
-frequency band, modal damping ``diag(2 b_r Omega_r)``, and optionally the static correction of the
-truncated modes (residual flexibility; Craig and Kurdila 2006, "Fundamentals of Structural
-Dynamics",
-ch. 14). The state-space form per mode is Gawronski's modal form 2 with state ``(Omega_r q_r,
-dq_r/dt)``
-(Gawronski 2004, "Advanced Structural Dynamics and Active Control of Structures", sec. 2.2).
+stiffness and mass matrices", applied to the massless electric DOFs), modal reduction to the lowest
+modes or a frequency band, modal damping ``diag(2 b_r Omega_r)``, and optionally the static
+correction of the truncated modes (residual flexibility; Craig and Kurdila 2006, "Fundamentals of
+Structural Dynamics", ch. 14). The state-space form per mode is Gawronski's modal form 2 with state
+``(Omega_r q_r, dq_r/dt)`` (Gawronski 2004, "Advanced Structural Dynamics and Active Control of
+Structures", sec. 2.2).
 """
 
 from __future__ import annotations
@@ -25,8 +23,7 @@ import scipy.sparse.linalg as spla
 from labrig.models.structure import PiezoStructure
 
 DENSE_LIMIT = 400
-"""Below this many DOFs the eigenproblem is solved densely (LAPACK), above by shift-invert
-Lanczos."""
+"""Below this many DOFs the eigenproblem is solved densely (LAPACK), above by Lanczos."""
 
 
 @dataclass

@@ -165,13 +165,11 @@ class PiezoModel:
     @property
     def frequencies_hz(self) -> np.ndarray:
         """The lowest ``n_frequencies`` natural frequencies (Hz), ascending, of the coupled
-        structure
-        with the actuators short-circuited and the sensors open (condensed), as on the rig."""
+        structure: actuators short-circuited and sensors open (condensed), as on the rig."""
         return self._modes[0] / (2 * np.pi)
 
     def mode_shapes(self, n_modes: int) -> tuple[np.ndarray, np.ndarray]:
-        """The lowest ``n_modes`` modes: ``(frequencies_hz (r,), Phi (n, r))``, Phi
-        mass-normalised."""
+        """The lowest modes: ``(frequencies_hz (r,), Phi (n, r))``, Phi mass-normalised."""
         from labrig.models.reduction import lowest_modes
 
         if n_modes <= self.n_frequencies:
@@ -210,8 +208,7 @@ class PiezoModel:
 
         Returns:
             ``control.StateSpace`` with inputs ``[actuators (V); forces (N)]`` and outputs the
-            sensor
-            voltages (V, open circuit); states ``(Omega_r q_r, dq_r/dt)`` per mode.
+            sensor voltages (V, open circuit); states ``(Omega_r q_r, dq_r/dt)`` per mode.
 
         Example:
             >>> from labrig.models import beam
