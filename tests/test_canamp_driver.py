@@ -10,7 +10,7 @@ import uuid
 import numpy as np
 import pytest
 
-from drivers.base import DriverError, Fault
+from drivers.base import DriverError, Fault, FaultError
 from drivers.canamp import CanAmplifier, SimAmplifierNode, open_amplifier
 from drivers.canamp.protocol import ALL_CHANNELS, AckResult, Command
 from drivers.canamp.traffic import FrameRecorder
@@ -300,3 +300,31 @@ def test_the_default_supervision_times_are_the_documented_ones(bus_channel):
         assert amp.limits_v.tolist() == [[-200.0, 200.0]]  # default: gain 20 x +-10 V input
         amp.close()
     rec.stop()
+
+
+def test_clear_faults_is_one_command_for_all_channels_and_clears_the_node(rig):
+    rec, node, amp = rig
+    node.raise_fault(0, output_trip=True)
+    assert amp.wait_fail_safe(1.0)
+    with pytest.raises(FaultError):
+        amp.clear_faults()  # a run that tripped stays tripped
+    node_channel = f"canamp-{uuid.uuid4().hex}"
+    with SimAmplifierNode(node_channel, channels=2) as fresh:
+        fresh.raise_fault(1, over_current=True)
+        rec2 = FrameRecorder("virtual", node_channel)
+        amp2 = CanAmplifier.open(interface="virtual", channel=node_channel,
+                                 channels=["act1", "act2"], clear_faults_on_open=True, **RELAXED)
+        assert exchanged(rec2, 0, 4)[2:4] == [command(1, Command.CLEAR_FAULTS, ALL_CHANNELS),
+                                              ack(1, Command.CLEAR_FAULTS, ALL_CHANNELS)]
+        assert not fresh.channel_state(1).faulted and amp2.status().ok
+        amp2.close()
+        rec2.stop()
+
+
+def test_host_heartbeats_count_up_while_connected(rig):
+    rec, node, amp = rig
+    mark = rec.mark()
+    assert wait_until(lambda: len(rec.frames(mark, ("HostHeartbeat",))) >= 4)
+    counters = [s["Counter"] for _, _, s in rec.frames(mark, ("HostHeartbeat",))]
+    assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:], strict=False))
+    assert {s["State"] for _, _, s in rec.frames(mark, ("HostHeartbeat",))} == {1}

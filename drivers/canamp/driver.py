@@ -50,6 +50,10 @@ CAN_ERR_BUSOFF = 0x040
 #: SocketCAN controller-state byte (data[1]) bits for error-passive.
 CAN_ERR_CRTL_PASSIVE = 0x30
 
+#: Frames the supervision thread takes in one pass before it sends its heartbeat and checks the
+#: timeouts again (so that a flooded bus cannot starve them).
+MAX_FRAMES_PER_PASS = 256
+
 #: Limits the protocol can carry (``AmpCommand.LimitLow/LimitHigh``, int16 x 0.01 V).
 PROTOCOL_LIMITS_V = (-327.68, 327.67)
 #: Gains the protocol can carry (``AmpCommand.Gain``, uint16 x 0.01 V/V).
@@ -510,7 +514,8 @@ class CanAmplifier(Amplifier):
             ack = None
             for attempt in range(self.retries + 1):
                 if attempt:
-                    self.counters["retries"] += 1
+                    with self._lock:
+                        self.counters["retries"] += 1
                 self._send(msg)
                 ack = self._wait_ack((sequence, int(command), node_channel),
                                      time.monotonic() + self.ack_timeout_s, fail_safe)
@@ -638,9 +643,13 @@ class CanAmplifier(Amplifier):
             timeout = max(0.0, min(0.01, next_heartbeat - time.monotonic()))
             try:
                 msg = self.bus.recv(timeout=timeout)
-                while msg is not None:
+                for _ in range(MAX_FRAMES_PER_PASS):
+                    if msg is None:
+                        break
                     self._receive(msg)
                     msg = self.bus.recv(timeout=0.0)
+                if msg is not None:
+                    self._receive(msg)
             except can.CanError as exc:
                 with self._lock:
                     self.counters["bus_errors"] += 1
