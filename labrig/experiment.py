@@ -17,7 +17,9 @@ The rig is duck-typed; the attributes used are ``name``, ``calibration_path`` (a
 ``calibration_text`` when present, else the file is read), ``sinks`` (a list) and
 ``safe_stop()``; ``sensor_grid`` (rows, columns), when present, sets the RMS-per-patch view; and
 ``time_s``, when present, is the rig's clock: it is set to 0 when the run starts, so streams and
-events share the run's time axis, and :meth:`Experiment.event` stamps events with it.
+events share the run's time axis, and :meth:`Experiment.event` stamps events with it. A rig with a
+``begin_run()`` method has it called instead, to reset its clock and whatever else a new run needs
+(for instance its stream names, so each run file starts with ``sensors`` and ``actuators``).
 
 Example::
 
@@ -198,8 +200,12 @@ class Experiment:
         self.folder.mkdir(parents=True, exist_ok=False)
         self.writer = RunWriter(self.path, self._metadata())
         self._start = time.monotonic()
-        if self.rig is not None and hasattr(self.rig, "time_s"):
-            self.rig.time_s = 0.0
+        if self.rig is not None:
+            begin_run = getattr(self.rig, "begin_run", None)
+            if callable(begin_run):
+                begin_run()
+            elif hasattr(self.rig, "time_s"):
+                self.rig.time_s = 0.0
         self.status = "running"
         try:
             self.live_sink = make_live_sink(self.live, self.rrd_path, **self._live_kwargs())

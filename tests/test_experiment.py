@@ -46,6 +46,10 @@ BENCH_RIG = textwrap.dedent(
             self.safe_stops = []
             self.fail_safe_stop = False
             self.sent = 0
+            self.runs_begun = 0
+
+        def begin_run(self):
+            self.runs_begun += 1
 
         def start(self):
             self.amplifier_enabled = True
@@ -101,7 +105,7 @@ def test_completed_run_records_metadata_streams_results(tmp_path: Path,
         run.headline("reduction_80hz", 80.5, "%")
         run.save_array("frf", np.arange(6.0).reshape(2, 3), unit="V/V")
         noise = run.rng("disturbance").standard_normal(3)
-    assert run.status == "completed"
+    assert run.status == "completed" and rig.runs_begun == 1
     assert rig.sinks == [] and rig.safe_stops == [[False, False]]
     assert rig.outputs_v.tolist() == [0.0, 0.0] and not rig.amplifier_enabled
     assert run.path == tmp_path / "runs" / run.id / "run.h5" and run.rrd_path.is_file()
