@@ -1,0 +1,125 @@
+"""PEM: analytic Jacobian, measured robot-arm data, prediction focus, stability, modal views."""
+
+import importlib
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+from test_ident_subspace import innovations_record, innovations_system
+
+from labrig.ident import IdData, d2c, modal_statespace, modal_table, n4sid, pem
+from labrig.ident.validation import compare, residual_test
+
+pem_module = importlib.import_module("labrig.ident.pem")  # the package's `pem` is the function
+ROBOT_ARM = Path(__file__).parent / "data" / "robot_arm.dat"
+
+
+def _capture_problem(monkeypatch):
+    """Run pem while keeping the residual/Jacobian callables and the start point it used."""
+    seen = {}
+    original = pem_module.optimize.least_squares
+
+    def spy(fun, x0, jac, **kw):
+        seen.update(fun=fun, jac=jac, x0=np.array(x0))
+        return original(fun, x0, jac=jac, **kw)
+
+    monkeypatch.setattr(pem_module.optimize, "least_squares", spy)
+    return seen
+
+
+@pytest.mark.parametrize("focus", ["simulation", "prediction"])
+def test_analytic_jacobian_matches_finite_differences(monkeypatch, focus):
+    sys, K = innovations_system()
+    data, _ = innovations_record(sys, K, 400, 0.3, 3)
+    seen = _capture_problem(monkeypatch)
+    pem(data, 6, focus=focus, max_evaluations=2)
+    x0 = seen["x0"]
+    jac = seen["jac"](x0)
+    num = np.empty_like(jac)
+    for i in range(x0.size):
+        h = 1e-6 * max(1.0, abs(x0[i]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        num[:, i] = (seen["fun"](xp) - seen["fun"](xm)) / (2 * h)
+    assert np.max(np.abs(jac - num)) < 1e-6 * np.max(np.abs(jac))
+
+
+def test_robot_arm_order_4_validation_fit_at_least_96_percent():
+    raw = np.loadtxt(ROBOT_ARM)
+    data = IdData(raw[:, 0], raw[:, 1], 0.01, ["torque"], ["acceleration"])
+    est, val = data.split(0.5)
+    res = pem(est, 4, focus="simulation")
+    fit = compare(res, val).fit_percent[0]
+    assert fit >= 96.0  # reference (PO-MOESP + output error, x0 estimated): about 96.4 %
+    assert res.loss_history[-1] < res.loss_history[0]
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(res.loss_history[:-1], res.loss_history[1:],
+                                                      strict=True))
+    modes = res.modal_table()
+    assert len(modes) == 2 and all(0 < m.damping_ratio < 0.02 for m in modes)
+    # with x0 = 0 the lightly damped transient spoils the fit, as the DaISy notes say
+    assert compare(res, val, x0="zero").fit_percent[0] < fit - 5.0
+
+
+def test_prediction_focus_recovers_the_noise_model():
+    sys, K = innovations_system()
+    est, e_est = innovations_record(sys, K, 5000, 0.3, 11)
+    val, e_val = innovations_record(sys, K, 3000, 0.3, 12)
+    res = pem(est, 6, focus="prediction")
+    true_poles = np.sort_complex(np.linalg.eigvals(np.asarray(sys.A)))
+    est_poles = np.sort_complex(np.linalg.eigvals(np.asarray(res.sys.A)))
+    np.testing.assert_allclose(est_poles, true_poles, atol=0.01)
+    np.testing.assert_allclose(res.noise_covariance, np.cov(e_est.T), rtol=0.1, atol=0.01)
+    assert residual_test(res, val).passed
+    # the same structure fitted as output error leaves coloured residuals
+    oe = pem(est, 6, focus="simulation")
+    assert not residual_test(oe, val, K=np.zeros((6, 2))).passed
+    pred = compare(res, val, prediction=True).fit_percent
+    assert np.all(pred > compare(oe, val, prediction=True, K=np.zeros((6, 2))).fit_percent)
+
+
+def test_unstable_start_gives_a_stable_model():
+    dsys = control.c2d(modal_statespace([3.0, 11.0], [0.002, 0.004], [[60.0], [300.0]],
+                                        [[0.3, -0.2]]), 0.01)
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(1500, 1))
+    y = control.forced_response(dsys, U=u.T).outputs.reshape(-1, 1)
+    y = y + 0.02 * y.std() * rng.normal(size=y.shape)
+    data = IdData(u, y, 0.01)
+    init = n4sid(data, 4)
+    A = np.asarray(init.sys.A)
+    lam, V = np.linalg.eig(A)
+    unstable = np.real(V @ np.diag(lam * 1.01 / np.abs(lam)) @ np.linalg.inv(V))
+    bad = type(init)(control.ss(unstable, init.sys.B, init.sys.C, init.sys.D, 0.01), init.K,
+                     init.x0, init.singular_values, 4, init.horizon, init.weighting)
+    res = pem(data, 4, focus="simulation", init=bad)
+    assert np.max(np.abs(np.linalg.eigvals(np.asarray(res.sys.A)))) < 1.0
+    freqs = [m.frequency_hz for m in res.modal_table()]
+    np.testing.assert_allclose(freqs, [3.0, 11.0], rtol=2e-3)
+
+
+def test_continuous_model_and_modal_table_round_trip():
+    csys = modal_statespace([5.0, 42.0], [0.01, 0.03], [[1.0, 0.5], [2.0, -1.0]],
+                            [[1.0, 1.0]], feedthrough=[[0.1, 0.0]])
+    dsys = control.c2d(csys, 1e-3)
+    back = d2c(dsys)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(back.A)),
+                               np.sort_complex(np.linalg.eigvals(csys.A)), rtol=1e-9)
+    w = 2 * np.pi * np.array([1.0, 5.0, 40.0])
+    np.testing.assert_allclose(back(1j * w), csys(1j * w), rtol=1e-7)
+    table = modal_table(dsys)
+    assert [round(m.frequency_hz, 9) for m in table] == [5.0, 42.0]
+    assert [round(m.damping_ratio, 9) for m in table] == [0.01, 0.03]
+
+
+def test_arguments_are_checked():
+    data = IdData(np.zeros((200, 1)), np.zeros(200), 1.0)
+    with pytest.raises(ValueError, match="focus"):
+        pem(data, 2, focus="both")
+    with pytest.raises(ValueError, match="nx"):
+        pem(data, 0)
+    with pytest.raises(ValueError, match="method"):
+        pem(data, 2, method="bfgs")
+    with pytest.raises(TypeError, match="IdData"):
+        pem(np.zeros((200, 2)), 2)
