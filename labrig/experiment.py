@@ -197,8 +197,9 @@ class Experiment:
     def __enter__(self) -> Experiment:
         if self.writer is not None:
             raise LabrigError(f"run {self.id} was already started; make a new Experiment")
+        metadata = self._metadata()
         self.folder.mkdir(parents=True, exist_ok=False)
-        self.writer = RunWriter(self.path, self._metadata())
+        self.writer = RunWriter(self.path, metadata)
         self._start = time.monotonic()
         if self.rig is not None:
             begin_run = getattr(self.rig, "begin_run", None)
