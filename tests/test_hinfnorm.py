@@ -105,9 +105,62 @@ def test_lightly_damped_modal_systems_match_ab13dd(n_states: int, n_io: int) -> 
 def test_modal_system_400_states_matches_ab13dd() -> None:
     rng = np.random.default_rng(400)
     sys = modal_system(400, 25, 25, rng, zeta=(0.001, 0.02))
-    ref, _ = control.linfnorm(sys, 1e-11)
+    ref, _ = control.linfnorm(sys, 1e-10)
     gamma, _ = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
+
+
+def tustin_equivalent(sys: control.StateSpace) -> control.StateSpace:
+    """Continuous system ``G_c(s) = G_d((1 + s) / (1 - s))``, which has the same H-infinity
+    norm: an independent continuous-time reference for discrete systems."""
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    M = np.linalg.inv(A + np.eye(A.shape[0]))
+    return control.ss(M @ (A - np.eye(A.shape[0])), np.sqrt(2) * M @ B, np.sqrt(2) * C @ M,
+                      D - C @ M @ B)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 24),
+    p=st.integers(1, 5),
+    m=st.integers(1, 5),
+    discrete=st.booleans(),
+    with_d=st.booleans(),
+)
+def test_random_systems_property(seed: int, n: int, p: int, m: int, discrete: bool,
+                                 with_d: bool) -> None:
+    rng = np.random.default_rng(seed)
+    sys = random_stable(rng, n, p, m, discrete, with_d)
+    ref, _ = control.linfnorm(sys, 1e-11)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-6
+    if math.isfinite(omega):
+        assert rel(float(FrequencyResponse(sys).sigma_max(omega)[0]), gamma) <= 1e-12
+
+
+def test_lightly_damped_discrete_system_against_tustin_reference() -> None:
+    # at 10 kHz sampling the poles sit at |z| ~ 0.9999, where AB13DD on the discrete model loses
+    # digits; the same norm computed by AB13DD on the Tustin equivalent is the tight reference
+    rng = np.random.default_rng(12)
+    sys = control.c2d(modal_system(80, 6, 6, rng), 1e-4)
+    ref, _ = control.linfnorm(tustin_equivalent(sys), 1e-12)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-7
+    assert rel(float(FrequencyResponse(sys).sigma_max(omega)[0]), gamma) <= 1e-12
+    direct, _ = control.linfnorm(sys, 1e-12)
+    assert gamma >= direct * (1 - 1e-9)  # never below what AB13DD found on the unit circle
+
+
+def test_discrete_mode_near_nyquist() -> None:
+    dt = 1e-3
+    w = 0.99 * math.pi / dt
+    cont = control.ss(control.tf([w * w], [1.0, 2 * 0.005 * w, w * w]))
+    sys = control.c2d(cont + control.ss(control.tf([1.0], [1.0, 1.0, 2500.0])), dt)
+    ref, _ = control.linfnorm(tustin_equivalent(sys), 1e-12)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-8
+    assert 0.9 * math.pi / dt < omega <= math.pi / dt
 
 
 def test_discrete_modal_system_matches_ab13dd() -> None:
@@ -178,7 +231,7 @@ def test_warm_start_gives_the_same_answer() -> None:
     rng = np.random.default_rng(3)
     sys = modal_system(80, 4, 4, rng)
     gamma, omega = hinfnorm(sys)
-    for w0 in (omega, omega * 1.001, [10.0, omega, 2000.0], 1234.5):
+    for w0 in (omega, omega * 1.001, [10.0, omega, 2000.0], 1234.5, math.inf, [math.nan]):
         g2, w2 = hinfnorm(sys, omega0=w0)
         assert rel(g2, gamma) <= 1e-8
         assert rel(w2, omega) <= 1e-5
@@ -200,6 +253,88 @@ def test_highest_peak_not_at_the_least_damped_mode() -> None:
     assert abs(omega - w2) < abs(omega - w1)
     # a warm start at the wrong (least damped) mode must not fool the certification
     assert rel(hinfnorm(sys, omega0=w1)[0], ref) <= 1e-8
+
+
+def test_certification_finds_a_peak_the_candidates_missed(monkeypatch: pytest.MonkeyPatch) -> None:
+    # keep only the single most promising pole frequency as a start: the Hamiltonian level test
+    # must then find the real peak (Bruinsma-Steinbuch iteration), on both eigenvalue routes
+    import labrig.synthesis.hinfnorm as module
+
+    monkeypatch.setattr(module, "_MAX_POLE_CANDIDATES", 1)
+    rng = np.random.default_rng(31)
+    for n_states in (20, 60):
+        k = n_states // 2
+        wn = np.linspace(100.0, 1000.0, k)
+        zeta = np.full(k, 0.01)
+        zeta[0] = 0.0005  # the least damped mode: highest isolated estimate, not the norm
+        A = scipy.linalg.block_diag(*[np.array([[0.0, 1.0], [-w**2, -2 * z * w]])
+                                      for w, z in zip(wn, zeta, strict=True)])
+        B = np.zeros((2 * k, 2))
+        B[1::2] = rng.uniform(0.5, 1.0, (k, 2))
+        C = np.zeros((2, 2 * k))
+        C[:, 0::2] = rng.uniform(0.5, 1.0, (2, k)) * wn**2
+        C[:, 0] *= 0.01  # small residue: isolated estimate ~ 0.01 / 0.0005 = 20 x baseline
+        C[:, 2 * (k // 2)] *= 40.0  # a mid-band mode with 40 x residue, 1 % damping: the peak
+        sys = control.ss(A, B, C, np.zeros((2, 2)))
+        ref, wref = control.linfnorm(sys, 1e-12)
+        gamma, omega = hinfnorm(sys)
+        assert rel(gamma, ref) <= 1e-8
+        assert omega == pytest.approx(wref, rel=1e-4)
+        assert abs(omega - wn[k // 2]) < abs(omega - wn[0])
+
+
+def test_hamiltonian_eigenvalue_routes_agree() -> None:
+    # the squared (isotropic Arnoldi) route and the dense route give the same eigenvalues as
+    # numpy on the explicit Hamiltonian
+    from labrig.synthesis._hamiltonian import Hamiltonian, balance, dense_hamiltonian
+
+    rng = np.random.default_rng(2)
+    for with_d in (False, True):
+        sys = modal_system(120, 4, 3, rng, with_d=with_d)
+        A, B, C = balance(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C))
+        D = np.asarray(sys.D)
+        gamma = hinfnorm(sys)[0] * 0.7
+        H = dense_hamiltonian(A, B, C, D, gamma)
+        ham = Hamiltonian(A, B, C, D, gamma)  # scaled by a symplectic similarity
+        Hs = ham.dense()
+        w = rng.standard_normal(240)
+        np.testing.assert_allclose(ham.matvec(w), Hs @ w, rtol=1e-10,
+                                   atol=1e-12 * np.abs(Hs @ w).max())
+        lam = np.linalg.eigvals(H)
+        scale = np.abs(lam).max()
+        assert spectral_distance(np.linalg.eigvals(Hs), lam) <= 1e-10 * scale
+        mu = lam[lam.imag > 0] ** 2  # one of each +-lambda (no real ones here)
+        assert spectral_distance(ham.squared_eigvals(), mu) <= 1e-10 * scale**2
+
+
+def spectral_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance from an element of either set to the nearest element of the other."""
+    d = np.abs(a[:, None] - b[None, :])
+    assert a.size == b.size
+    return float(max(d.min(axis=0).max(), d.min(axis=1).max()))
+
+
+def test_level_crossings_are_singular_values() -> None:
+    # at every flagged frequency some singular value of G equals the level (no spurious ones on
+    # this well-damped system), and every crossing found by a fine sweep is flagged
+    from labrig.synthesis._hamiltonian import imaginary_axis_frequencies
+
+    rng = np.random.default_rng(9)
+    sys = random_stable(rng, 8, 2, 3, False, True)
+    fr = FrequencyResponse(sys)
+    gamma = hinfnorm(sys)[0]
+    level = 0.5 * (gamma + np.linalg.norm(np.asarray(sys.D), 2))
+    A, B, C, D = (np.asarray(M) for M in (sys.A, sys.B, sys.C, sys.D))
+    nu = imaginary_axis_frequencies(A, B, C, D, level, float(np.abs(fr.poles).min()))
+    assert nu.size > 0
+    for w in nu:
+        s = np.linalg.svd(fr.response(w)[0], compute_uv=False)
+        assert np.min(np.abs(s - level)) <= 1e-8 * level
+    grid = np.linspace(0.0, 3.0 * nu.max() + 10.0, 20001)
+    above = np.linalg.svd(fr.response(grid), compute_uv=False)[:, 0] > level
+    sweep = grid[1:][above[1:] != above[:-1]]
+    for w in sweep:
+        assert np.min(np.abs(nu - w)) <= 2 * (grid[1] - grid[0])
 
 
 def test_bad_arguments() -> None:
@@ -229,6 +364,20 @@ def test_frequency_response_and_peak_vectors_against_numpy(dt: float) -> None:
         assert sigma == pytest.approx(np.linalg.svd(direct, compute_uv=False)[0], rel=1e-12)
         np.testing.assert_allclose(direct @ v, sigma * u, rtol=1e-10, atol=1e-12)
         assert np.vdot(u, direct @ v).real == pytest.approx(sigma, rel=1e-12)
+
+
+def test_closed_form_modal_route_matches_direct_solves() -> None:
+    rng = np.random.default_rng(13)
+    sys = modal_system(60, 3, 2, rng, with_d=True)
+    fr = FrequencyResponse(sys)
+    assert fr.modal
+    np.testing.assert_allclose(np.sort_complex(fr.poles),
+                               np.sort_complex(np.linalg.eigvals(np.asarray(sys.A))), rtol=1e-12)
+    w = np.array([0.0, 77.0, 1234.5, 4999.0])
+    A, B, C, D = (np.asarray(M) for M in (sys.A, sys.B, sys.C, sys.D))
+    for k, G in enumerate(fr.response(w)):
+        direct = C @ np.linalg.solve(1j * w[k] * np.eye(60) - A, B) + D
+        np.testing.assert_allclose(G, direct, rtol=1e-9, atol=1e-12 * np.abs(direct).max())
 
 
 def test_schur_fallback_for_defective_a() -> None:
@@ -293,3 +442,15 @@ def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
     h = 1e-6
     fd = (hinfnorm(system(h), tol=1e-13)[0] - hinfnorm(system(-h), tol=1e-13)[0]) / (2 * h)
     assert predicted == pytest.approx(fd, rel=1e-4, abs=1e-8)
+
+
+def test_docstring_examples() -> None:
+    import doctest
+
+    import labrig.synthesis._hamiltonian as ham_module
+    import labrig.synthesis.hinfnorm as module
+
+    for mod in (module, ham_module):
+        result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
+        assert result.attempted > 0
+        assert result.failed == 0

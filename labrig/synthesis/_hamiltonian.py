@@ -266,19 +266,15 @@ class Hamiltonian:
             np.multiply(w2[::-1], sign, out=U4[k, 1])
             w = W @ w
             Uk = U[: 2 * k + 2]
-            # classical Gram-Schmidt against V and J V, twice (Krylov vectors of W cancel a lot),
-            # and a third time in the rare case that the second pass still cancelled
+            # classical Gram-Schmidt against V and J V, twice ("twice is enough": Giraud, Langou
+            # & Rozloznik 2005, "The loss of orthogonality in the Gram-Schmidt orthogonalization
+            # process"); the rare breakdown is handled below
             c = Uk @ w
             w -= c @ Uk
             c2 = Uk @ w
             w -= c2 @ Uk
             c += c2
             after = math.sqrt(w @ w)
-            if after <= 0.5 * math.sqrt(c2 @ c2 + after * after):
-                c2 = Uk @ w
-                w -= c2 @ Uk
-                c += c2
-                after = math.sqrt(w @ w)
             Hk[: k + 1, k] = c[0::2]
             if k + 1 == n:
                 return

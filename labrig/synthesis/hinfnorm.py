@@ -359,7 +359,7 @@ def freqresp(sys: control.StateSpace, omega: Sequence[float] | np.ndarray) -> np
     Example::
 
         >>> import control
-        >>> freqresp(control.ss([[-2.0]], [[1.0]], [[1.0]], [[0.0]]), [0.0])[0, 0, 0].real
+        >>> float(freqresp(control.ss([[-2.0]], [[1.0]], [[1.0]], [[0.0]]), [0.0])[0, 0, 0].real)
         0.5
     """
     return FrequencyResponse(sys).response(omega)
@@ -473,34 +473,46 @@ class _Peak:
         """``sigma_max`` at internal frequencies ``w`` (K,)."""
         return self.fr.sigma_max(w / self.dt if self.dt else w)
 
-    def screen(self, w: np.ndarray, keep: float) -> np.ndarray:
-        """Indices of the candidates ``w`` whose ``sigma_max`` may be within ``keep`` of the
-        largest: ``||G||_F >= sigma_max`` is compared with the lower bound ``||G^H u0||`` (u0 the
-        largest column of G, normalised), exact for rank-one ``G`` as at a resonance."""
-        G = self.fr.response(w / self.dt if self.dt else w)
-        K, p, m = G.shape
-        if K <= 4 or p == 0 or m == 0:
-            return np.arange(K)
-        P = G.real**2 + G.imag**2
-        cols = P.sum(axis=1)
-        fro = np.sqrt(cols.sum(axis=1))
-        j = np.argmax(cols, axis=1)
-        k = np.arange(K)
-        u0 = G[k, :, j] / np.sqrt(np.maximum(cols[k, j], 1e-300))[:, None]
-        lower = np.linalg.norm(np.einsum("kp,kpm->km", u0.conj(), G), axis=1)
-        return np.flatnonzero(fro >= keep * lower.max())
-
-    def values_and_slopes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``sigma_max`` and ``d sigma_max / d w`` at internal frequencies ``w`` (K,)."""
+    def _response_and_slope_matrices(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.dt:
             G, dG = self.fr.response_and_derivative(w / self.dt)
             dG /= self.dt
-        else:
-            G, dG = self.fr.response_and_derivative(w)
+            return G, dG
+        return self.fr.response_and_derivative(w)
+
+    @staticmethod
+    def _top_and_slope(G: np.ndarray, dG: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         U, S, Vh = np.linalg.svd(G)
         # Re(u^H dG v) with u = U[:, :, 0], v = conj(Vh[:, 0, :])
         slope = np.einsum("ki,kij,kj->k", U[:, :, 0].conj(), dG, Vh[:, 0, :].conj()).real
         return S[:, 0], slope
+
+    def values_and_slopes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``sigma_max`` and ``d sigma_max / d w`` at internal frequencies ``w`` (K,)."""
+        return self._top_and_slope(*self._response_and_slope_matrices(w))
+
+    def screened_values_and_slopes(
+        self, w: np.ndarray, keep: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(indices, sigma_max, slopes)`` for the candidates ``w`` whose ``sigma_max`` may be
+        within ``keep`` of the largest: ``||G||_F >= sigma_max`` is compared with the lower bound
+        ``||G^H u0||`` (u0 the largest column of G, normalised), tight for the nearly rank-one
+        ``G`` of a resonance; only those candidates get a derivative and an SVD."""
+        K = w.size
+        if K > 4:
+            G = self.fr.response(w / self.dt if self.dt else w)
+            P = G.real**2 + G.imag**2
+            cols = P.sum(axis=1)
+            fro = np.sqrt(cols.sum(axis=1))
+            k = np.arange(K)
+            j = np.argmax(cols, axis=1)
+            u0 = G[k, :, j] / np.sqrt(np.maximum(cols[k, j], 1e-300))[:, None]
+            lower = np.linalg.norm(np.einsum("kp,kpm->km", u0.conj(), G), axis=1)
+            sel = np.flatnonzero(fro >= keep * lower.max())
+        else:
+            sel = np.arange(K)
+        f, g = self.values_and_slopes(w[sel])
+        return sel, f, g
 
     def refine(
         self, w: np.ndarray, width: np.ndarray, f: np.ndarray, g: np.ndarray, iters: int = 30
@@ -618,8 +630,7 @@ def _hinfnorm(
         ch.append(np.full(w0.size, typical))
     cw = np.concatenate(cw)
     ch = np.concatenate(ch)
-    sel = peak.screen(cw, _KEEP)
-    cf, cg = peak.values_and_slopes(cw[sel])
+    sel, cf, cg = peak.screened_values_and_slopes(cw, _KEEP)
     best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
     if not dt and d_norm > best_f:
         best_w, best_f = math.inf, d_norm
@@ -642,11 +653,16 @@ def _hinfnorm(
         pts = np.unique(np.concatenate((w_cross, edges)))
         if pts.size < 2:
             break
-        mids = 0.5 * (pts[1:] + pts[:-1])
-        fm = peak.values(mids)
+        # the midpoints of the intervals the crossings delimit (Bruinsma-Steinbuch), and the
+        # flagged frequencies themselves: a crossing pair too close to be resolved shows up as
+        # one near-imaginary eigenvalue at the top of its narrow peak
+        half = 0.5 * (pts[1:] - pts[:-1])
+        wm = np.concatenate((pts[:-1] + half, pts))
+        hm = np.concatenate((half, np.minimum(np.append(half, half[-1]), np.append(half[0], half))))
+        fm = peak.values(wm)
         if fm.max() <= level:
             break
-        w_new, f_new = _refine_best(peak, mids, 0.5 * (pts[1:] - pts[:-1]), fm, None)
+        w_new, f_new = _refine_best(peak, wm, hm, fm, None)
         if f_new <= best_f:
             break
         best_w, best_f = w_new, f_new
