@@ -238,7 +238,6 @@ class SimDaq(Daq):
         self._t0 = 0.0
         self._paced = False
         self._dt_s = 0.0
-        self._stage_out = np.zeros(len(self.ao_channels))
         self._u = np.zeros(self._b.shape[1])
         self._y = np.zeros(len(self.ai_channels))
 
@@ -285,7 +284,7 @@ class SimDaq(Daq):
         self.timing = timing
         self._paced = timing.paced
         self._dt_s = 1.0 / timing.sample_rate_hz
-        self._stage_out = self.plant.input_buffer[:len(self.ao_channels)]
+        self.power_stage.bind_output(self.plant.input_buffer[:len(self.ao_channels)])
         self._reader = SimAnalogInput(self, inputs, timing)
         self._writer = SimAnalogOutput(self, outputs, timing)
         span = np.zeros(len(self.ao_channels))
@@ -340,7 +339,7 @@ class SimDaq(Daq):
             now = self._wait_until(self._t0 + self.sample_index * self._dt_s)
             if now > self._t0 + (self.sample_index + 1) * self._dt_s:
                 self._late += 1
-        self.power_stage.step(self._writer.latched, self._stage_out)
+        self.power_stage.step(self._writer.latched)  # writes into the plant's input buffer
         y = self.plant.step_in_place()
         if self.noise.active:
             np.add(y, self.noise.row(), out=self._y)

@@ -104,6 +104,14 @@ class PowerStage:
                 setattr(self, name, arr)
         self._refresh()
 
+    def bind_output(self, buffer: np.ndarray) -> None:
+        """Make :attr:`output_v` live in ``buffer`` (shape ``(channels,)``, e.g. the plant's input
+        vector), so that each tick writes the patch voltages where the plant reads them."""
+        if buffer.shape != self.output_v.shape:
+            raise ValueError(f"buffer must have shape {self.output_v.shape}, got {buffer.shape}")
+        buffer[:] = self.output_v
+        self.output_v = buffer
+
     def set_command_span(self, span_v: Sequence[float]) -> None:
         """Tell the stage the widest step its input can make (the DAQ output span, V), so that a
         slew limit that can never bind costs nothing per sample."""
@@ -218,11 +226,10 @@ class PowerStage:
             self._apply_fault(fault, idx)
 
     # -- signal path ---------------------------------------------------------------------------
-    def step(self, command_v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def step(self, command_v: np.ndarray) -> np.ndarray:
         """One tick: the DAQ output ``command_v`` (shape ``(channels,)``) to volts at the patches.
 
-        Updates :attr:`output_v` and returns it; with ``out``, the result is also written there
-        (the simulated DAQ passes its plant's input buffer)."""
+        Updates :attr:`output_v` in place and returns it."""
         if self._scheduled and self._scheduled[0][0] <= self.sample_index:
             self._fire_due(self.sample_index)
         self.sample_index += 1
@@ -247,8 +254,6 @@ class PowerStage:
             result *= self._active
             self._lag_v *= self._active
             self._slew_v *= self._active
-        if out is not None:
-            out[:] = result
         return result
 
     def process(self, command_v: np.ndarray) -> np.ndarray:
