@@ -153,3 +153,13 @@ def test_overlapping_patches_on_one_face_are_refused():
     with pytest.raises(ValueError, match="overlap on the top face"):
         beam(patches=(BeamPatch("a", "actuator", 0.01), BeamPatch("b", "actuator", 0.05)))
     beam(patches=(BeamPatch("a", "actuator", 0.01), BeamPatch("b", "sensor", 0.01, face="bottom")))
+
+
+def test_patch_edges_near_a_node_merge_instead_of_making_sliver_elements():
+    near = beam(patches=(BeamPatch("a", "actuator", 1e-9), BeamPatch("s", "sensor", 0.0,
+                                                                      face="bottom")))
+    at = beam(patches=(BeamPatch("a", "actuator", 0.0), BeamPatch("s", "sensor", 0.0,
+                                                                   face="bottom")))
+    assert np.min(np.diff(near.x_nodes_m)) > 1e-4
+    np.testing.assert_allclose(near.frequencies_hz, at.frequencies_hz, rtol=1e-12)
+    assert np.all(np.isfinite(near.state_space(4, static_correction=True).D))

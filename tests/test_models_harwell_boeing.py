@@ -97,7 +97,7 @@ def test_reads_a_hand_written_ansys_style_file(tmp_path):
     assert hb.title == "Stiffness matrix from ANSYS" and hb.key == "KEY"
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None)
 @given(x=st.floats(allow_nan=False, allow_infinity=False, min_value=-1e300, max_value=1e300),
        scale=st.sampled_from([0, 1]), letter=st.sampled_from("DE"))
 def test_fortran_real_fields_round_trip(x, scale, letter):

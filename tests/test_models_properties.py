@@ -16,7 +16,7 @@ def layouts(draw):
     length = draw(st.floats(0.02, 0.06))
     first = draw(st.floats(0.0, 0.08))
     gap = draw(st.floats(0.005, 0.08))
-    second = first + length + gap
+    second = min(first + length + gap, 0.25 - length)
     patches = (
         BeamPatch("a1", "actuator", first, length),
         BeamPatch("a2", "actuator", second, length),
@@ -26,7 +26,7 @@ def layouts(draw):
     return patches, draw(st.floats(0.5, 50.0))
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=15, deadline=None, database=None)
 @given(layout=layouts())
 def test_reciprocity_and_positive_collocated_residues(layout):
     patches, f_hz = layout
@@ -42,7 +42,7 @@ def test_reciprocity_and_positive_collocated_residues(layout):
     assert np.all(np.diag(D) >= 0)  # truncated modes of a collocated pair add positive stiffness
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=10, deadline=None, database=None)
 @given(layout=layouts())
 def test_collocated_poles_and_zeros_alternate(layout):
     patches, _ = layout

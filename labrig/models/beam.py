@@ -6,7 +6,7 @@ cover an element the section is a laminate: the element bends about the section'
 (EI* = EI - ES^2/EA, free axial strain), the patch adds its mass, and each patch couples to its
 potential through ``K_uv = e31* b_p (z_m - z_n) [theta(x2) - theta(x1)]`` with a blocked capacitance
 ``C = eps33* b_p L_p / h_p`` (Preumont 2011, "Vibration Control of Active Structures", sec. 4.6).
-Patch edges always fall on element nodes.
+Patch edges always fall on element nodes (edges closer than 0.1 % of the length merge).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from labrig.models.piezo import PIC255, PiezoMaterial
-from labrig.models.structure import PiezoModel, PiezoStructure
+from labrig.models.structure import PiezoModel, PiezoStructure, merge_breakpoints
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def _nodes(length_m: float, n_elements: int, patches: Sequence[BeamPatch]) -> np
     edges = [0.0, length_m]
     for p in patches:
         edges += [p.x_start_m, p.x_start_m + p.length_m]
-    edges = np.unique(np.round(edges, 12))
+    edges = merge_breakpoints(np.unique(edges), 1e-3 * length_m)
     target = length_m / n_elements
     pieces = [np.linspace(a, b, max(1, int(np.ceil((b - a) / target - 1e-9))) + 1)[:-1]
               for a, b in zip(edges[:-1], edges[1:], strict=True)]

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 from numpy.polynomial import polynomial as P
 
 from labrig.models.piezo import PIC255, PiezoMaterial
-from labrig.models.structure import PiezoModel, PiezoStructure
+from labrig.models.structure import PiezoModel, PiezoStructure, merge_breakpoints
 
 EDGES = ("x0", "x1", "y0", "y1")
 """Edge names: x0 is the edge x = 0, x1 the edge x = size_x_m, y0 and y1 likewise."""
@@ -140,7 +140,8 @@ def grid_patches(
 
 
 def _lines(size: float, n: int, cuts: Sequence[float]) -> np.ndarray:
-    edges = np.unique(np.round(np.concatenate([[0.0, size], np.asarray(cuts, float)]), 12))
+    edges = merge_breakpoints(np.unique(np.concatenate([[0.0, size], np.asarray(cuts, float)])),
+                         1e-3 * size)
     target = size / n
     pieces = [np.linspace(a, b, max(1, int(np.ceil((b - a) / target - 1e-9))) + 1)[:-1]
               for a, b in zip(edges[:-1], edges[1:], strict=True)]

@@ -234,3 +234,19 @@ class PiezoModel:
             static_correction=static_correction,
             condensed=self._condensed,
         )
+
+
+def merge_breakpoints(points: np.ndarray, tol: float) -> np.ndarray:
+    """Sorted breakpoints with those closer than ``tol`` to the previous one dropped (the last one
+    is kept), so that no sliver element spoils the conditioning of a mesh.
+
+    Example:
+        >>> merge_breakpoints(np.array([0.0, 1e-6, 0.5, 1.0]), 1e-3).tolist()
+        [0.0, 0.5, 1.0]
+    """
+    kept = [points[0]]
+    for p in points[1:-1]:
+        if p - kept[-1] >= tol and points[-1] - p >= tol:
+            kept.append(p)
+    kept.append(points[-1])
+    return np.array(kept)
