@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import timeit
 
 import control
 import numpy as np
@@ -60,8 +61,13 @@ def main() -> None:
             if wall < best:
                 best, compute = wall, res.compute_us_mean
     anchor = min(bare_step(sys, n) for _ in range(args.repeats))
+    ctl = StateSpaceController(sys, ramp_s=0.0)
+    y = np.zeros(1)
+    step_s = min(timeit.repeat(lambda: ctl.step(y), number=n, repeat=args.repeats)) / n
     print(f"simulated beam at {rig.sample_rate_hz:g} Hz, {n} iterations, 5th-order controller")
     print(f"anchor: bare numpy state-space step: {anchor * 1e6:.2f} us/iteration")
+    print(f"StateSpaceController.step alone: {step_s * 1e6:.2f} us ({step_s / anchor:.2f} of the "
+          "anchor)")
     print(f"run_loop: {best * 1e6:.2f} us/iteration in all ({compute:.2f} us from the sample's "
           f"arrival to the write); ratio to target {best * 1e6 / TARGET_US:.2f} "
           f"(below 1 meets it), to anchor {best / anchor:.2f}")
