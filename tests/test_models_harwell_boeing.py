@@ -65,6 +65,20 @@ def test_scipy_reads_our_unsymmetric_files(tmp_path):
     assert abs(ours - A).max() <= 1e-15 * abs(A).max()
 
 
+def test_four_format_strings_without_rhs_as_ansys_writes_them(tmp_path):
+    A = sp.random(20, 20, density=0.2, random_state=5, format="csc")
+    write_hb(tmp_path / "four.rua", A, symmetric=False, four_formats=True)
+    formats = (tmp_path / "four.rua").read_text().splitlines()[3]
+    assert formats.count("(") == 4
+    assert (read_hb(tmp_path / "four.rua").matrix != A).nnz == 0
+    with pytest.raises(ValueError, match="Expected 3 formats"):
+        scipy.io.hb_read(str(tmp_path / "four.rua"))  # why the ANSYS route needs its own reader
+    K = beam(n_elements=4).K
+    write_hb(tmp_path / "k.matrix", K)
+    assert (tmp_path / "k.matrix").read_text().splitlines()[3].count("(") == 4
+    assert (read_hb(tmp_path / "k.matrix").matrix != K).nnz == 0
+
+
 def test_we_read_what_scipy_writes(tmp_path):
     A = sp.random(30, 30, density=0.2, random_state=4, format="csc")
     scipy.io.hb_write(str(tmp_path / "s.rua"), A)

@@ -248,6 +248,7 @@ def write_hb(
     title: str = "labrig matrix",
     key: str = "LABRIG",
     value_format: str = "(1P,3D25.16)",
+    four_formats: bool | None = None,
 ) -> None:
     """Write an assembled real matrix in Harwell-Boeing format, as ANSYS ``HBMAT`` does.
 
@@ -258,6 +259,9 @@ def write_hb(
         rhs: optional right-hand sides (nrow,) or (nrow, nrhs), written full (``F``).
         value_format: Fortran format of values and right-hand sides; the default with 17
             significant digits and ``D`` exponents round-trips doubles exactly.
+        four_formats: write the right-hand-side format string even without right-hand sides, as
+            ANSYS does; by default for symmetric files and files with right-hand sides
+            (``scipy.io.hb_read`` refuses four format strings, and symmetric files anyway).
 
     Example:
         >>> import scipy.sparse as sp, tempfile, os
@@ -274,6 +278,7 @@ def write_hb(
             raise ValueError("write_hb: a symmetric matrix must be square")
         A = sp.tril(A, format="csc")
         A.sort_indices()
+    four = bool(symmetric) if four_formats is None else four_formats
     valfmt = FortranFormat.parse(value_format)
     if valfmt.kind == "I":
         raise ValueError(f"write_hb: value_format must be a real format, got {value_format!r}")
@@ -296,7 +301,7 @@ def write_hb(
                                     len(rhs_lines))),
         f"{mxtype:<3}{'':11}" + "".join(f"{n:14d}" for n in (nrow, ncol, A.nnz, 0)),
         f"{str(ptrfmt):<16}{str(indfmt):<16}{str(valfmt):<20}"
-        + (f"{str(valfmt):<20}" if nrhs else ""),
+        + (f"{str(valfmt):<20}" if nrhs or four else ""),
     ]
     if nrhs:
         head.append(f"{'F':<3}{'':11}{nrhs:14d}{0:14d}")
