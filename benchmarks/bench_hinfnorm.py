@@ -2,11 +2,13 @@
 
 Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL]``. For each system it
 prints the best-of-N time of both (interleaved, so that a change of machine load affects both), the
-ratio ``t(ab13dd) / t(hinfnorm)`` and the relative difference of gamma. The systems are lightly
-damped structures in real modal form (damping 0.1-2 %, modes between 50 and 5000 rad/s, 25 inputs
-and 25 outputs with comparable resonance heights, as for the plate), their discretisation at 10 kHz,
-and small random systems of the size of COMPleib closed loops. Pin the BLAS to one thread
-(``OPENBLAS_NUM_THREADS=1``) for figures comparable with NOTES.md.
+ratio ``t(ab13dd) / t(hinfnorm)`` and the signed relative difference of gamma (hinfnorm's value
+is always attained at its peak frequency, so a positive difference means AB13DD is low; for
+discrete systems the difference to AB13DD on the Tustin equivalent is printed too). The systems
+are lightly damped structures in real modal form (damping 0.1-2 %, modes between 50 and 5000
+rad/s, 25 inputs and 25 outputs with comparable resonance heights, as for the plate), their
+discretisation at 10 kHz, and small random systems of the size of COMPleib closed loops. Pin the
+BLAS to one thread (``OPENBLAS_NUM_THREADS=1``) for figures comparable with NOTES.md.
 """
 
 from __future__ import annotations
@@ -53,6 +55,15 @@ def random_system(n: int, p: int, m: int, rng: np.random.Generator) -> control.S
                       rng.standard_normal((p, m)))
 
 
+def tustin_equivalent(sys: control.StateSpace) -> control.StateSpace:
+    """``G_c(s) = G_d((1 + s) / (1 - s))``: same H-infinity norm, continuous time."""
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
+    M = np.linalg.inv(A + np.eye(n))
+    return control.ss(M @ (A - np.eye(n)), math.sqrt(2) * M @ B, math.sqrt(2) * C @ M,
+                      D - C @ M @ B)
+
+
 def best_time(fn, repeat: int) -> tuple[float, object]:
     best, out = math.inf, None
     for _ in range(repeat):
@@ -77,7 +88,7 @@ def main() -> None:
         cases.append((f"random n={n} {p}x{m}", random_system(n, p, m, rng)))
 
     print(f"{'system':28s} {'ab13dd [ms]':>12s} {'hinfnorm [ms]':>14s} {'ratio':>7s} "
-          f"{'rel. diff gamma':>16s}")
+          f"{'rel. diff gamma':>16s} {'vs Tustin ref':>14s}")
     for name, sys in cases:
         reps = args.repeat if sys.nstates >= 100 else 20 * args.repeat
         t_ref, t_new = math.inf, math.inf
@@ -87,8 +98,13 @@ def main() -> None:
             t, new = best_time(lambda sys=sys: hinfnorm(sys, tol=args.tol), 1)
             t_new = min(t_new, t)
         g_ref, g_new = float(ref[0]), float(new[0])
+        tustin = ""
+        if sys.isdtime():
+            # AB13DD on the Tustin equivalent: the tighter reference for |z| close to 1
+            g_t = float(control.linfnorm(tustin_equivalent(sys), 1e-12)[0])
+            tustin = f"{(g_new - g_t) / g_t:14.1e}"
         print(f"{name:28s} {1e3 * t_ref:12.3f} {1e3 * t_new:14.3f} {t_ref / t_new:7.2f} "
-              f"{abs(g_new - g_ref) / g_ref:16.1e}")
+              f"{(g_new - g_ref) / g_ref:16.1e} {tustin:>14s}")
 
 
 if __name__ == "__main__":

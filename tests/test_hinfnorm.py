@@ -342,6 +342,20 @@ def test_bad_arguments() -> None:
         hinfnorm(np.eye(2))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="tol"):
         hinfnorm(control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]]), tol=0.0)
+    with pytest.raises(ValueError, match="sys.A must have finite entries"):
+        hinfnorm(control.ss([[np.nan]], [[1.0]], [[1.0]], [[0.0]]))
+    with pytest.raises(ValueError, match="inconsistent shapes"):
+        FrequencyResponse.from_arrays(np.eye(2), np.ones((3, 1)), np.ones((1, 2)), np.zeros((1, 1)))
+
+
+def test_factorisation_reused_from_arrays() -> None:
+    rng = np.random.default_rng(23)
+    sys = random_stable(rng, 9, 2, 2, False, True)
+    fr = FrequencyResponse.from_arrays(sys.A, sys.B, sys.C, sys.D)
+    gamma, omega = hinfnorm(fr)
+    assert (gamma, omega) == hinfnorm(sys)
+    sigma, *_ = sigma_max_gradient(fr, omega)
+    assert sigma == pytest.approx(gamma, rel=1e-12)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -172,6 +172,15 @@ class FrequencyResponse:
     def _setup(
         self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
     ) -> None:
+        for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
+            if not np.isfinite(M).all():
+                raise ValueError(f"sys.{name} must have finite entries")
+        if A.shape != (A.shape[0], A.shape[0]) or B.shape[0] != A.shape[0] or (
+            C.shape[1] != A.shape[0] or D.shape != (C.shape[0], B.shape[1])
+        ):
+            raise ValueError(
+                f"inconsistent shapes A {A.shape}, B {B.shape}, C {C.shape}, D {D.shape}"
+            )
         self.A, self.B, self.C, self.D, self.dt = A, B, C, D, dt
         self.shape = D.shape
         n = A.shape[0]
@@ -557,13 +566,15 @@ def _bilinear(
 
 
 def hinfnorm(
-    sys: control.StateSpace,
+    sys: control.StateSpace | FrequencyResponse,
     tol: float = 1e-8,
     omega0: float | Sequence[float] | np.ndarray | None = None,
 ) -> tuple[float, float]:
     """H-infinity norm ``gamma = sup_w sigma_max(G(j w))`` and a peak frequency (rad/s).
 
-    ``sys`` is a continuous or discrete ``control.StateSpace``; ``tol`` the relative accuracy of
+    ``sys`` is a continuous or discrete ``control.StateSpace`` (or a :class:`FrequencyResponse`
+    already built from it, e.g. with :meth:`FrequencyResponse.from_arrays`, to reuse its
+    factorisation for :func:`sigma_max_gradient` afterwards); ``tol`` the relative accuracy of
     ``gamma`` (the returned value is attained at ``omega_peak`` and no frequency exceeds
     ``gamma (1 + tol)``); ``omega0`` a previous peak frequency in rad/s, or an array of candidates,
     used as warm start. Returns ``(gamma, omega_peak)`` as floats: ``omega_peak`` in rad/s (a
@@ -582,8 +593,7 @@ def hinfnorm(
     """
     if not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
         raise ValueError(f"tol must be a relative tolerance in (0, 1), got {tol!r}")
-    A, B, C, D, dt = _system_arrays(sys)
-    fr = FrequencyResponse.from_arrays(A, B, C, D, dt)
+    fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
     return _hinfnorm(fr, tol, omega0)
 
 
