@@ -10,8 +10,9 @@ from labrig.errors import LabrigError
 from labrig.rig import Rig
 
 
-def test_acquire_prints_a_per_channel_summary_and_shows_progress(capsys) -> None:
-    assert main(["acquire", "beam", "--duration", "0.4", "--excite", "act2:sine:20:80"]) == 0
+def test_acquire_prints_a_per_channel_summary_and_shows_progress(tmp_path, capsys) -> None:
+    assert main(["acquire", "beam", "--duration", "0.4", "--excite", "act2:sine:20:80",
+                 "--out", str(tmp_path), "--live", "off"]) == 0
     captured = capsys.readouterr()
     lines = captured.out.splitlines()
     assert lines[0].startswith("beam: 0.400 s at 5000 Hz (2000 samples), backend sim")
@@ -20,12 +21,13 @@ def test_acquire_prints_a_per_channel_summary_and_shows_progress(capsys) -> None
     assert "100% (0.40 / 0.40 s)" in captured.err
 
 
-def test_acquire_errors_are_user_errors(capsys) -> None:
-    assert main(["acquire", "nosuchrig", "--duration", "1"]) == 2
+def test_acquire_errors_are_user_errors(tmp_path, capsys) -> None:
+    out = ["--out", str(tmp_path), "--live", "off"]
+    assert main(["acquire", "nosuchrig", "--duration", "1", *out]) == 2
     assert "known: " in capsys.readouterr().err
-    assert main(["acquire", "beam", "--duration", "0.1", "--excite", "act9:dc:1"]) == 2
+    assert main(["acquire", "beam", "--duration", "0.1", "--excite", "act9:dc:1", *out]) == 2
     assert "'act9' is not an actuator" in capsys.readouterr().err
-    assert main(["acquire", "beam", "--duration", "0.1", "--excite", "act1:square:1"]) == 2
+    assert main(["acquire", "beam", "--duration", "0.1", "--excite", "act1:square:1", *out]) == 2
     assert "kind must be one of" in capsys.readouterr().err
 
 
