@@ -228,8 +228,8 @@ class CanAmplifier(Amplifier):
             self._connect(connect_timeout_s)
             self._command(Command.DISABLE, ALL_CHANNELS)
             if clear_faults_on_open:
+                # the node sends the cleared status frames before the ack: the view is current
                 self._command(Command.CLEAR_FAULTS, ALL_CHANNELS)
-                self._wait_fresh_status(time.monotonic(), self.status_timeout_s)
             self._arm_fault_supervision()
             self.set_gain(gain)
             self.set_limits(envelope)
@@ -616,14 +616,6 @@ class CanAmplifier(Amplifier):
                 f"node_channels {list(self.node_channels)} do not fit"
             )
         self._connected.set()
-
-    def _wait_fresh_status(self, since: float, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                if np.all(self._last_status > since):
-                    return
-            time.sleep(0.002)
 
     def _arm_fault_supervision(self) -> None:
         """From now on a fault flag or a lost host heartbeat in a status frame trips the run;
