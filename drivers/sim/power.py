@@ -25,6 +25,7 @@ from drivers.base import Fault
 AMBIENT_TEMPERATURE_C = 30.0
 OVER_TEMPERATURE_C = 95.0
 IDEAL_POLE = 1e-9
+SCALAR_CHANNELS = 8
 
 ChannelSelector = Sequence[int | str] | int | str | None
 
@@ -150,6 +151,11 @@ class PowerStage:
         ok = np.array([f == Fault.NONE for f in self.faults], dtype=bool)
         self._active = (self.enabled & ok).astype(float)
         self._all_active = bool(np.all(self._active == 1.0))
+        # An ideal stage with few channels is cheaper in plain floats than in numpy calls.
+        self._scalar = (self._all_active and not self._lag and not self._slew
+                        and len(self.channels) <= SCALAR_CHANNELS)
+        self._terms = list(zip(self.gain_v_per_v.tolist(), self._low.tolist(),
+                               self._high.tolist(), strict=True))
         off = self._active == 0.0
         for state in (self.output_v, self._lag_v, self._slew_v):
             state[off] = 0.0
@@ -233,6 +239,13 @@ class PowerStage:
         if self._scheduled and self._scheduled[0][0] <= self.sample_index:
             self._fire_due(self.sample_index)
         self.sample_index += 1
+        if self._scalar:
+            result = []
+            for value, (gain, low, high) in zip(command_v.tolist(), self._terms, strict=True):
+                value *= gain
+                result.append(low if value < low else high if value > high else value)
+            self.output_v[:] = result
+            return self.output_v
         source = self._tmp
         np.multiply(command_v, self._drive, out=source)
         if self._lag:
