@@ -47,14 +47,19 @@ from labrig.models.reduction import (
     modal_state_space,
     modes_in_band,
 )
-from labrig.models.structure import PiezoModel, PiezoStructure
+from labrig.models.structure import (
+    PiezoModel,
+    PiezoStructure,
+    join_electrodes,
+    merge_breakpoints,
+)
 
 __all__ = [
     "DEFAULT_BEAM_PATCHES", "MATERIALS", "PIC255", "PZT5A", "BeamModel", "BeamPatch", "Condensed",
     "FortranFormat", "HBMatrix", "ModalGramians", "PiezoMaterial", "PiezoModel", "PiezoStructure",
-    "PlateModel", "PlatePatch", "balanced_realization", "beam", "condense_sensors",
-    "export_ansys", "gramians", "grid_patches", "group_inputs", "hankel_singular_values",
-    "import_ansys", "log_plate_modes", "lowest_modes", "modal_gramians", "modal_state_space",
-    "model_from_calibration", "modes_in_band", "plant_from_calibration", "plate", "read_hb",
-    "read_mapping", "write_hb", "write_mapping",
+    "PlateModel", "PlatePatch", "balanced_realization", "beam", "condense_sensors", "export_ansys",
+    "gramians", "grid_patches", "group_inputs", "hankel_singular_values", "import_ansys",
+    "join_electrodes", "log_plate_modes", "lowest_modes", "merge_breakpoints", "modal_gramians",
+    "modal_state_space", "model_from_calibration", "modes_in_band", "plant_from_calibration",
+    "plate", "read_hb", "read_mapping", "write_hb", "write_mapping",
 ]

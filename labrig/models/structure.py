@@ -12,6 +12,8 @@ return (:class:`PiezoModel`).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -113,6 +115,58 @@ class PiezoStructure:
         return K_full, M_full, dofs
 
 
+def _joining(names: tuple[str, ...], groups: Mapping[str, Sequence[str]], kind: str
+             ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Incidence (len(names), n_new) of electrodes to joined electrodes, and the new names."""
+    used: dict[str, str] = {}
+    for group, members in groups.items():
+        if isinstance(members, str) or not members:
+            raise ValueError(f"{kind} cluster {group!r} must be a non-empty list of names")
+        for m in members:
+            if m not in names:
+                raise ValueError(f"{kind} cluster {group!r}: {m!r} is not one of {names}")
+            if m in used:
+                raise ValueError(f"{kind} {m!r} is in clusters {used[m]!r} and {group!r}")
+            used[m] = group
+    new = list(groups) + [n for n in names if n not in used]
+    if len(set(new)) != len(new):
+        raise ValueError(f"{kind} cluster names must differ from the remaining electrode names")
+    T = np.zeros((len(names), len(new)))
+    for i, n in enumerate(names):
+        T[i, new.index(used.get(n, n))] = 1.0
+    return T, tuple(new)
+
+
+def join_electrodes(
+    structure: PiezoStructure,
+    actuators: Mapping[str, Sequence[str]] | None = None,
+    sensors: Mapping[str, Sequence[str]] | None = None,
+) -> PiezoStructure:
+    """Wire electrodes in parallel: each cluster becomes one equipotential electrode.
+
+    An actuator cluster is several patches on one amplifier (one control signal); a sensor
+    cluster is several sensor patches wired in parallel and read as one open-circuit voltage
+    (their charges add, their capacitances add). Electrodes in no cluster are kept; clusters come
+    first, in the given order. The potentials are constrained by an incidence matrix T:
+    ``K_uv' = K_uv T``, ``K_vv' = T' K_vv T``.
+
+    Example:
+        >>> from labrig.models import plate
+        >>> s = join_electrodes(plate(n_x=6, n_y=6).structure,
+        ...                     actuators={"row1": ["act01", "act02", "act03", "act04", "act05"]})
+        >>> s.actuators[:2], len(s.actuators)
+        (('row1', 'act06'), 21)
+    """
+    Ta, act = _joining(structure.actuators, actuators or {}, "actuator")
+    Ts, sen = _joining(structure.sensors, sensors or {}, "sensor")
+    return dataclasses.replace(
+        structure,
+        K_ua=sp.csr_matrix(structure.K_ua @ Ta), K_us=sp.csr_matrix(structure.K_us @ Ts),
+        K_aa=Ta.T @ structure.K_aa @ Ta, K_ss=Ts.T @ structure.K_ss @ Ts,
+        K_as=Ta.T @ structure.K_as @ Ts, actuators=act, sensors=sen,
+    )
+
+
 class PiezoModel:
     """A piezo structure ready for modal analysis and reduction to a named state-space model.
 
@@ -177,6 +231,25 @@ class PiezoModel:
             return w[:n_modes] / (2 * np.pi), phi[:, :n_modes]
         w, phi = lowest_modes(self._condensed.K, self.structure.M, n_modes)
         return w / (2 * np.pi), phi
+
+    def with_clusters(
+        self,
+        actuators: Mapping[str, Sequence[str]] | None = None,
+        sensors: Mapping[str, Sequence[str]] | None = None,
+    ) -> PiezoModel:
+        """A copy of the model whose clustered electrodes are wired in parallel (see
+        :func:`join_electrodes`); geometry, forces and damping are kept.
+
+        Example:
+            >>> from labrig.models import beam
+            >>> beam(n_elements=10).with_clusters({"both": ["act1", "act2"]}).structure.actuators
+            ('both',)
+        """
+        clone = copy.copy(self)
+        clone.structure = join_electrodes(self.structure, actuators, sensors)
+        for cached in ("_condensed", "_modes"):
+            clone.__dict__.pop(cached, None)
+        return clone
 
     def force_vector(self, where: Any) -> np.ndarray:
         """The load vector (n,) of a unit force (N) at ``where``: a name of ``named_forces``."""
