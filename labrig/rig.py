@@ -172,7 +172,6 @@ class Rig:
         self._outputs = {a.name: ChannelSpec(a.daq_channel, a.daq_range_v)
                          for a in cal.actuators.values()}
         self._stream_names: set[str] = set()
-        self._running = False
         self._closed = False
 
     # -- opening -------------------------------------------------------------------------------
@@ -333,7 +332,6 @@ class Rig:
                 action()
             except Exception as exc:  # keep going: the other action must still run
                 errors.append(exc)
-        self._running = False
         if errors:
             raise LabrigError(f"rig {self.name!r}: while stopping safely: {errors[0]}")
 
@@ -352,14 +350,15 @@ class Rig:
             self.amplifier.enable()
             status = self.amplifier.status()
             if not status.ok:
-                self.safe_stop()
                 self._trip("amplifier_fault", f"amplifier reports {status.faults} at enable", None)
             reader.clear_over_range()
             self.daq.start()
         except DriverError as exc:
             self.safe_stop()
             raise LabrigError(f"rig {self.name!r}: {exc}") from exc
-        self._running = True
+        except BaseException:
+            self.safe_stop()
+            raise
         return reader, writer
 
     def excitation_array(self, excitation: Mapping[str, np.ndarray] | np.ndarray | None,
