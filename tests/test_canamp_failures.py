@@ -213,6 +213,10 @@ def test_bus_errors_are_counted_without_ending_the_run(make_rig):
     rig = make_rig()
     rig.node.inject_bus_errors(5)
     assert wait_until(lambda: rig.amp.status().extra["bus_errors"] == 5)
+    assert not rig.amp.status().extra["error_passive"]
+    rig.node.error_passive()
+    assert wait_until(lambda: rig.amp.status().extra["error_passive"])
+    assert rig.amp.status().extra["bus_errors"] == 6
     assert rig.amp.faulted is None
     rig.amp.enable()
     assert rig.node.enabled.all()

@@ -43,6 +43,10 @@ from drivers.canamp.stage import PowerStageLink
 CAN_ERR_PROT = 0x008
 CAN_ERR_BUSOFF = 0x040
 CAN_ERR_CRTL = 0x004
+#: Frames the node takes in one pass before its periodic frames and watchdog (flood-proof).
+MAX_FRAMES_PER_PASS = 256
+#: Watchdog time the node uses when the host heartbeat asks for ``TimeoutMs = 0``.
+DEFAULT_WATCHDOG_S = 0.25
 
 
 @dataclass
@@ -124,7 +128,7 @@ class SimAmplifierNode:
         self._heartbeat_counter = 0
         self._host_deadline: float | None = None
         self._host_lost = False
-        self._last_command: tuple[bytes, can.Message | None] | None = None
+        self._last_command: tuple[bytes, can.Message] | None = None
         self._acks_to_drop: int | None = 0
         self._heartbeat_on = True
         self._status_on = True
@@ -249,6 +253,13 @@ class SimAmplifierNode:
                                    is_extended_id=False, dlc=8, data=bytes([0, 0, 0x04, 0, 0, 0,
                                                                             0, 0])))
 
+    def error_passive(self) -> None:
+        """Report the controller error-passive (class ``CAN_ERR_CRTL``, data[1] RX and TX
+        passive), as an interface does when its error counters pass 127."""
+        self._send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_CRTL,
+                               is_extended_id=False, dlc=8, data=bytes([0, 0x30, 0, 0, 0, 0, 0,
+                                                                        0])))
+
     def bus_off(self) -> None:
         """The bus goes off: an error frame of class ``CAN_ERR_BUSOFF`` reaches the host, then the
         node neither hears nor sends anything; its watchdog disables the outputs."""
@@ -270,10 +281,14 @@ class SimAmplifierNode:
             if self._host_deadline is not None:
                 wait = min(wait, self._host_deadline - now)
             msg = bus.recv(timeout=min(max(wait, 0.0), 0.005))
-            while msg is not None:
+            for _ in range(MAX_FRAMES_PER_PASS):
+                if msg is None:
+                    break
                 if not self._bus_off:
                     self._handle(msg)
                 msg = bus.recv(timeout=0.0)
+            if msg is not None and not self._bus_off:
+                self._handle(msg)
             now = time.monotonic()
             with self._lock:
                 if self._host_deadline is not None and now >= self._host_deadline:
@@ -309,8 +324,8 @@ class SimAmplifierNode:
             return
         if frame.name == "HostHeartbeat":
             with self._lock:
-                timeout_ms = frame.signals["TimeoutMs"]
-                self._host_deadline = time.monotonic() + timeout_ms / 1000.0 if timeout_ms else None
+                timeout_s = frame.signals["TimeoutMs"] / 1000.0 or DEFAULT_WATCHDOG_S
+                self._host_deadline = time.monotonic() + timeout_s
                 self._host_lost = False
                 if frame.signals["State"] == HostState.IDLE:
                     self._last_command = None
