@@ -48,9 +48,10 @@ def test_noise_free_data_give_the_system_exactly(weighting):
     assert res.nx == 6 and res.sys.dt == 1.0
     assert np.max(_match(np.linalg.eigvals(res.sys.A), true)) < 1e-8
     assert np.all(compare(res, data).fit_percent > 99.9999)
-    # the singular values drop to round-off after the true order
+    # the singular values drop after the true order: to round-off for the unweighted methods; CVA's
+    # canonical correlations are bounded below by the ridge that regularises noise-free data
     s = res.singular_values
-    assert s[6] < 1e-8 * s[5]
+    assert s[6] < (1e-3 if weighting == "cva" else 1e-8) * s[5]
     assert choose_order(s, 20) == 6
 
 

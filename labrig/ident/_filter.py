@@ -21,20 +21,41 @@ class ModalFilter:
         [0.0, 1.0, 1.5]
     """
 
-    def __init__(self, F: np.ndarray, C: np.ndarray):
-        lam, W = np.linalg.eig(F)
+    def __init__(self, F: np.ndarray, C: np.ndarray,
+                 blocks: list[tuple[int, int]] | None = None):
+        """``blocks``: (first state, size) of the diagonal blocks when F is block diagonal; each is
+        then decomposed on its own, so that every mode touches only its block's states."""
+        F = np.asarray(F, dtype=float)
+        nx = F.shape[0]
+        if blocks is None:
+            lam, W = np.linalg.eig(F)
+            winv = None
+            owner = np.full(nx, -1)
+        else:
+            lam = np.empty(nx, dtype=complex)
+            W = np.zeros((nx, nx), dtype=complex)
+            winv = np.zeros((nx, nx), dtype=complex)
+            owner = np.empty(nx, dtype=int)
+            for b, (start, size) in enumerate(blocks):
+                sl = slice(start, start + size)
+                lb, wb = np.linalg.eig(F[sl, sl])
+                lam[sl], W[sl, sl], winv[sl, sl] = lb, wb, np.linalg.inv(wb)
+                owner[sl] = b
         if not np.all(np.isfinite(lam)):
             raise np.linalg.LinAlgError("the state matrix has non-finite eigenvalues")
         cond = np.linalg.cond(W)
         if not np.isfinite(cond) or cond > 1e10:
             raise np.linalg.LinAlgError(f"the state matrix is close to defective (cond {cond:.2g})")
-        winv = np.linalg.inv(W)
+        if winv is None:
+            winv = np.linalg.inv(W)
         keep = lam.imag >= 0
         factor = np.where(lam[keep].imag > 0, 2.0, 1.0)
         self.lam = lam[keep]
         self.right = W[:, keep] * factor  # nx x nk: x = Re(right @ z)
         self.left = winv[keep]  # nk x nx: z = left @ x
         self.c_right = np.asarray(C, dtype=float) @ self.right  # ny x nk
+        self.owner = owner[keep]  # block of each kept mode (-1: dense)
+        self.blocks = blocks
 
     @property
     def spectral_radius(self) -> float:
@@ -64,24 +85,36 @@ class ModalFilter:
         z = self._filter_modes(g) + self._powers(forcing.shape[0]) * (self.left @ x0)[None, :]
         return np.real(z @ self.right.T)
 
-    def responses(self, s: np.ndarray) -> np.ndarray:
-        """(ny, N, nx): output ``C x`` for ``x(k+1) = F x(k) + e_m s(k)``, x(0) = 0, per m."""
+    def responses(self, s: np.ndarray, block: int | None = None) -> np.ndarray:
+        """(ny, N, nx): output ``C x`` for ``x(k+1) = F x(k) + e_m s(k)``, x(0) = 0, per m.
+
+        With ``block`` (block-diagonal F only), just the states of that block: (ny, N, size).
+        """
         n = s.shape[0]
-        phi = np.empty((n, self.lam.size), dtype=complex)
-        for idx, lam in enumerate(self.lam):
-            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], s.astype(complex))
-        return self._project(phi)
+        sc = s.astype(complex)
+        if block is None:
+            modes = np.arange(self.lam.size)
+            cols = slice(None)
+        else:
+            modes = np.flatnonzero(self.owner == block)
+            start, size = self.blocks[block]
+            cols = slice(start, start + size)
+        phi = np.empty((n, modes.size), dtype=complex)
+        for idx, mode in enumerate(modes):
+            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -self.lam[mode]], sc)
+        return self._project(phi, modes, cols)
 
     def initial_responses(self, n: int) -> np.ndarray:
         """(ny, N, nx): output ``C F^k e_m``, the free response from x(0) = e_m."""
-        return self._project(self._powers(n))
+        return self._project(self._powers(n), np.arange(self.lam.size), slice(None))
 
-    def _project(self, phi: np.ndarray) -> np.ndarray:
+    def _project(self, phi: np.ndarray, modes: np.ndarray, cols: slice) -> np.ndarray:
         ny = self.c_right.shape[0]
-        out = np.empty((ny, phi.shape[0], self.left.shape[1]))
+        left = self.left[modes][:, cols]
+        out = np.empty((ny, phi.shape[0], left.shape[1]))
         pr, pi = phi.real, phi.imag
         for o in range(ny):
-            m = self.c_right[o][:, None] * self.left
+            m = self.c_right[o, modes][:, None] * left
             out[o] = pr @ m.real - pi @ m.imag
         return out
 

@@ -32,7 +32,7 @@ from scipy import optimize
 from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
 from labrig.ident.modal import Mode, d2c, modal_table
-from labrig.ident.subspace import SubspaceResult, _scales, n4sid
+from labrig.ident.subspace import SubspaceResult, _scales, add_innovations_gain, n4sid
 
 __all__ = ["PemResult", "initial_estimate", "pem"]
 
@@ -230,7 +230,7 @@ class _Problem:
         A, derivs, B, C, D, K, x0 = _unpack(theta, self.st)
         F = A - K @ C
         try:
-            mf = ModalFilter(F, C)
+            mf = ModalFilter(F, C, None if self.st.with_k else self.st.blocks)
             stable = mf.spectral_radius < 1.0 - 1e-10
         except np.linalg.LinAlgError:
             mf, stable = None, False
@@ -263,19 +263,21 @@ class _Problem:
         st = self.st
         n, ny, nx, nu = self.u.shape[0], st.ny, st.nx, st.nu
         off = st.offsets()
-        J = np.zeros((n, ny, off[-1]))
+        # filled as JT[parameter, sample, output] so that every column is written contiguously;
+        # its transpose is the Fortran-ordered (n ny, n_params) Jacobian MINPACK works on
+        JT = np.zeros((off[-1], n, ny))
         for j in range(nu):
             R = mf.responses(self.u[:, j])  # (ny, n, nx)
-            J[:, :, off[1] + j * nx: off[1] + (j + 1) * nx] = -R.transpose(1, 0, 2)
+            JT[off[1] + j * nx: off[1] + (j + 1) * nx] = -R.transpose(2, 1, 0)
             if st.feedthrough:
                 for o2 in range(ny):
                     col = off[3] + o2 * nu + j
-                    J[:, :, col] = (R @ K[:, o2]).T
-                    J[:, o2, col] -= self.u[:, j]
+                    JT[col] = (R @ K[:, o2]).T
+                    JT[col, :, o2] -= self.u[:, j]
         if st.with_k:
             for o2 in range(ny):
                 R = mf.responses(e[:, o2])
-                J[:, :, off[4] + o2: off[5]: ny] = -R.transpose(1, 0, 2)
+                JT[off[4] + o2: off[5]: ny] = -R.transpose(2, 1, 0)
         c_index = -np.ones((ny, nx), dtype=int)
         c_index[st.c_free] = off[2] + np.arange(int(st.c_free.sum()))
         block_of = np.empty(nx, dtype=int)
@@ -285,23 +287,27 @@ class _Problem:
         for m in range(nx):
             b = block_of[m]
             start, size = st.blocks[b]
-            sl = slice(start, start + size)
-            R = mf.responses(x[:, m])
+            if st.with_k:
+                R = mf.responses(x[:, m])
+                R_block = R[:, :, start:start + size]
+            else:
+                R_block = mf.responses(x[:, m], block=b)
             for q in range(size):
                 p = first_param[b] + q
                 dA = derivs[p][1]
-                J[:, :, off[0] + p] -= (R[:, :, sl] @ dA[:, m - start]).T
+                JT[off[0] + p] -= (R_block @ dA[:, m - start]).T
             for o2 in range(ny):
                 col = c_index[o2, m]
                 if col < 0:
                     continue
                 if st.with_k:
-                    J[:, :, col] = (R @ K[:, o2]).T
-                J[:, o2, col] -= x[:, m]
+                    JT[col] = (R @ K[:, o2]).T
+                JT[col, :, o2] -= x[:, m]
         if st.with_x0:
             R0 = mf.initial_responses(n)
-            J[:, :, off[5]:off[6]] = -R0.transpose(1, 0, 2)
-        return J.reshape(n * ny, -1) * self.scale
+            JT[off[5]:off[6]] = -R0.transpose(2, 1, 0)
+        JT *= self.scale
+        return JT.reshape(off[-1], n * ny).T
 
 
 def initial_estimate(
@@ -329,7 +335,7 @@ def initial_estimate(
     for q in decimations:
         try:
             cand = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
-                         estimate_x0=estimate_x0, decimation=q)
+                         estimate_x0=estimate_x0, decimation=q, innovations=False)
         except ValueError as exc:
             errors.append(f"decimation {q}: {exc}")
             continue
@@ -347,8 +353,8 @@ def initial_estimate(
         if errors:
             raise ValueError("no subspace estimate could be made: " + "; ".join(errors))
         best = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
-                     estimate_x0=estimate_x0)
-    return best
+                     estimate_x0=estimate_x0, innovations=False)
+    return add_innovations_gain(best, data)
 
 
 def pem(

@@ -8,6 +8,7 @@ innovations form from input-output data" (Automatica 30(1)).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import control
@@ -18,7 +19,7 @@ from scipy import linalg
 from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
 
-__all__ = ["SubspaceResult", "n4sid"]
+__all__ = ["SubspaceResult", "add_innovations_gain", "choose_order", "n4sid"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,8 @@ def n4sid(
     estimate_x0: bool = True,
     decimation: int = 1,
     max_order: int = 30,
+    stable: bool = True,
+    innovations: bool = True,
 ) -> SubspaceResult:
     """Subspace estimate of ``x+ = A x + B u + K e, y = C x + D u + e`` from ``data``.
 
@@ -107,6 +110,8 @@ def n4sid(
         estimate_x0: estimate the initial state (else ``x0 = 0``).
         decimation: integer factor applied for the estimation of ``A`` and ``C``.
         max_order: largest order considered when ``nx`` is ``None``.
+        stable: reflect poles outside the unit circle to ``1 / conj(z)`` (same frequency).
+        innovations: estimate ``K`` (else ``K = 0``; see :func:`add_innovations_gain`).
 
     Returns:
         A :class:`SubspaceResult`; ``result.singular_values`` shows the order.
@@ -145,31 +150,61 @@ def n4sid(
         A = _matrix_root(A, int(decimation))
     else:
         A, C, s, nx = _observability(u, y, p, f, nx, weighting, max_order)
+    if stable:
+        A = _reflect_unstable(A)
     B, D, x0 = regress_bdx0(A, C, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
-    K = _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * p)
+    sys = control.ss(A, B / su[None, :], C * sy[:, None], D * sy[:, None] / su[None, :], data.dt,
+                     inputs=list(data.input_names), outputs=list(data.output_names))
+    result = SubspaceResult(sys, np.zeros((nx, ny)), x0, s, int(nx), (p, f), weighting)
+    return add_innovations_gain(result, data) if innovations else result
 
-    B_out = B / su[None, :]
-    C_out = C * sy[:, None]
-    D_out = D * sy[:, None] / su[None, :]
-    K_out = K / sy[None, :]
-    sys = control.ss(A, B_out, C_out, D_out, data.dt, inputs=list(data.input_names),
-                     outputs=list(data.output_names))
-    return SubspaceResult(sys, K_out, x0, s, int(nx), (p, f), weighting)
+
+def add_innovations_gain(result: SubspaceResult, data: IdData) -> SubspaceResult:
+    """``result`` with its innovations gain ``K`` estimated on ``data`` for its (A, B, C, D, x0).
+
+    Example:
+        >>> res = add_innovations_gain(n4sid(data, 4, innovations=False), data)  # doctest: +SKIP
+    """
+    su, sy = _scales(data.u), _scales(data.y)
+    A = np.asarray(result.sys.A)
+    B = np.asarray(result.sys.B) * su[None, :]
+    C = np.asarray(result.sys.C) / sy[:, None]
+    D = np.asarray(result.sys.D) * su[None, :] / sy[:, None]
+    K = _innovations_gain(A, B, C, D, result.x0, data.u / su, data.y / sy,
+                          ar_order=2 * result.horizon[0])
+    return dataclasses.replace(result, K=K / sy[None, :])
+
+
+def _reflect_unstable(A: np.ndarray) -> np.ndarray:
+    """A with every eigenvalue z, |z| > 1, replaced by 1 / conj(z) (and |z| = 1 pulled inside)."""
+    lam, V = np.linalg.eig(A)
+    mag = np.abs(lam)
+    if np.all(mag < 1.0):
+        return A
+    fixed = np.where(mag > 1.0, lam / np.maximum(mag, 1e-300) ** 2, lam)
+    fixed = np.where(np.abs(fixed) >= 1.0, fixed * (1.0 - 1e-6), fixed)
+    return np.real(V @ np.diag(fixed) @ np.linalg.inv(V))
 
 
 def _lower_factor(h: np.ndarray) -> np.ndarray:
     """Lower-triangular L with L L^T = h^T h / n (the R factor of the LQ factorisation).
 
-    Cholesky of the Gram matrix (one BLAS product, fast for tall data); the QR factorisation of
-    ``h`` when the Gram matrix is numerically singular.
+    Cholesky of the Gram matrix (one BLAS product, fast for tall data). Band-limited data (e.g.
+    after decimation) make the Gram matrix numerically singular; a ridge of 1e-12 .. 1e-8 of its
+    mean diagonal is then added, a perturbation far below the noise of any measured record; the QR
+    factorisation of ``h`` is the last resort.
     """
     n = h.shape[0]
     gram = h.T @ h / n
-    try:
-        return linalg.cholesky(gram, lower=True, check_finite=False)
-    except linalg.LinAlgError:
-        r = linalg.qr(h, mode="r", check_finite=False)[0]
-        return r.T / np.sqrt(n)
+    scale = float(np.mean(np.diag(gram)))
+    for ridge in (0.0, 1e-12, 1e-10, 1e-8):
+        try:
+            return linalg.cholesky(gram + ridge * scale * np.eye(gram.shape[0]), lower=True,
+                                   check_finite=False)
+        except linalg.LinAlgError:
+            continue
+    r = linalg.qr(h, mode="r", check_finite=False)[0]
+    return r.T / np.sqrt(n)
 
 
 def _observability(u, y, p, f, nx, weighting, max_order):
