@@ -218,6 +218,18 @@ def test_peak_at_zero_and_at_infinity() -> None:
     assert omega == math.inf
 
 
+@pytest.mark.parametrize("dt", [0.0, 0.05])
+def test_band_pass_of_real_poles(dt: float) -> None:
+    # s / (s + 1)^2 vanishes at w = 0, the only imaginary part of its poles; peak 1/2 at w = 1
+    sys = control.ss(control.tf([1.0, 0.0], [1.0, 2.0, 1.0]))
+    if dt:
+        sys = control.c2d(sys, dt)
+    ref, wref = control.linfnorm(sys, 1e-12)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-9
+    assert omega == pytest.approx(wref, rel=1e-4)
+
+
 def test_nearly_unstable_pole() -> None:
     zeta = 1e-7
     sys = control.ss(control.tf([1.0], [1.0, 2 * zeta, 1.0]))

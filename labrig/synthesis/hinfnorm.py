@@ -143,7 +143,8 @@ class FrequencyResponse:
     system with sampling period ``dt``).
 
     Attributes: ``poles`` (n,) complex, ``dt`` (0 for continuous), ``shape`` ``(p, m)``,
-    ``modal`` (True for the eigenvector route).
+    ``modal`` (True for the eigenvector route), ``real_modal`` (True when ``A`` is block diagonal
+    with 1 x 1 and 2 x 2 blocks).
 
     Example::
 
@@ -185,6 +186,7 @@ class FrequencyResponse:
         self.shape = D.shape
         n = A.shape[0]
         self.modal = True
+        self.real_modal = False
         self._vlu = None
         if n == 0:
             self.poles = np.zeros(0, dtype=complex)
@@ -193,6 +195,7 @@ class FrequencyResponse:
             self._right = self._vinv = np.zeros((0, 0), dtype=complex)
             return
         blocks = _block_diagonal_eig(A) if n >= _LARGE_STATES else None
+        self.real_modal = blocks is not None
         if blocks is not None:
             poles, V, Vinv = blocks
             cond = 1.0
@@ -550,6 +553,18 @@ class _Peak:
         return w, f
 
 
+def _balance_real_modal(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Balance each 2 x 2 block ``[[a, b], [c, d]]`` of a real modal form to ``|b'| = |c'|`` by a
+    diagonal state scaling (the closed form of what :func:`balance` does for such an ``A``)."""
+    up, lo = np.diag(A, 1), np.diag(A, -1)
+    i = np.flatnonzero((up != 0.0) & (lo != 0.0))
+    t = np.ones(A.shape[0])
+    t[i + 1] = np.sqrt(np.abs(lo[i] / up[i]))
+    return A * (1.0 / t)[:, None] * t[None, :], B / t[:, None], C * t[None, :]
+
+
 def _bilinear(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -626,11 +641,16 @@ def _hinfnorm(
         edges = [0.0]
     if fr.modal and wp.size > _MAX_POLE_CANDIDATES:
         keep = np.argsort(fr.peak_estimates()[upper])[::-1][:_MAX_POLE_CANDIDATES]
-        wp, width = wp[keep], width[keep]
+        cp, wp, width = cp[keep], wp[keep], width[keep]
+    # well damped poles (real ones included) also at their magnitude: a band-pass made of real
+    # poles peaks near |p|, not at Im p = 0
+    mag = np.abs(np.log(cp)) if dt else np.abs(cp)
+    damped = np.abs(np.log(np.abs(cp)) if dt else cp.real) > 0.2 * mag
+    wd = np.minimum(mag[damped], math.pi) if dt else mag[damped]
     min_pole = float(np.min(np.abs((poles - 1.0) / (poles + 1.0) if dt else poles)))
     typical = float(np.min(width))
-    cw = [wp, edges]
-    ch = [width, [typical] * len(edges)]
+    cw = [wp, wd, edges]
+    ch = [width, 0.5 * wd, [typical] * len(edges)]
     if omega0 is not None:
         w0 = np.abs(np.atleast_1d(np.asarray(omega0, dtype=float)))
         w0 = w0[np.isfinite(w0)]
@@ -642,6 +662,17 @@ def _hinfnorm(
     ch = np.concatenate(ch)
     sel, cf, cg = peak.screened_values_and_slopes(cw, _KEEP)
     best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
+    if best_f == 0.0 and d_norm == 0.0:
+        # G vanishes at every candidate: look on a grid before concluding that G = 0
+        if dt:
+            grid = np.linspace(0.0, math.pi, 257)
+        else:
+            mags = np.abs(poles)
+            grid = np.geomspace(1e-3 * mags.min(), 1e3 * mags.max(), 257)
+        fg = peak.values(grid)
+        if fg.max() == 0.0:
+            return 0.0, 0.0
+        best_w, best_f = _refine_best(peak, grid, np.gradient(grid), fg, None)
     if not dt and d_norm > best_f:
         best_w, best_f = math.inf, d_norm
 
@@ -651,7 +682,9 @@ def _hinfnorm(
     else:
         Ah, Bh, Ch, Dh = A, B, C, D
     if Ah.shape[0] >= ARNOLDI_MIN_STATES:
-        Ah, Bh, Ch = balance(Ah, Bh, Ch)
+        Ah, Bh, Ch = _balance_real_modal(Ah, Bh, Ch) if fr.real_modal and not dt else balance(
+            Ah, Bh, Ch
+        )
     for _ in range(100):
         level = max(best_f, d_norm) * (1.0 + tol)
         if level <= 0.0:
