@@ -89,8 +89,8 @@ def run_loop(
     ``sample_rate_hz`` defaults to the rig's rate and must match a discrete controller's ``dt``.
     ``excitation``: open-loop patch voltages added to the commands (``{actuator: (n,) array}`` or
     ``(n, actuators)``). ``switch_on_s``: when the controller is switched on (bumpless; ``None``
-    keeps it off, ``0`` runs it from the first tick); it is switched off before that. ``controller``
-    may be ``None`` for an open-loop single-point run.
+    keeps it off, ``0`` runs it from the first tick); it is reset to rest at the start and switched
+    off before that. ``controller`` may be ``None`` for an open-loop single-point run.
 
     Example:
         >>> import control
@@ -134,6 +134,7 @@ def run_loop(
         sens_all = np.array_equal(sens_idx, np.arange(n_s))
         act_all = np.array_equal(act_idx, np.arange(n_a))
         y_ctl = np.zeros(len(sens_idx))
+        controller.reset()
         if switch_k is None or switch_k > 0:
             controller.switch_off()
     inv_vpu = 1.0 / rig.sensor_volts_per_unit
