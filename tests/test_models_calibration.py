@@ -93,6 +93,8 @@ def test_ansys_table_reads_files_relative_to_the_calibration(tmp_path):
         ({"structure": {"kind": "ansys", "stiffness": "missing.matrix"}},
          "[plant.structure] stiffness", "an existing file"),
         ({"structure": {"kind": "beam"}, "patches": {"act2_x_m": 0.24}}, "[plant] patches", "fit"),
+        ({"structure": {"kind": "beam"}, "reductions": {"n_modes": 4}}, "[plant] reductions",
+         "known keys"),
     ],
 )
 def test_bad_tables_name_file_and_key(tmp_path, table, key, expected):

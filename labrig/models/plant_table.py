@@ -37,6 +37,7 @@ from labrig.models.plate import EDGES, SUPPORTS, grid_patches, plate
 from labrig.models.structure import PiezoModel
 
 _OWN = {"structure", "patches", "material", "reduction", "forces"}
+_RIG = {"source", "model", "description"}  # keys of [plant] that labrig/calibration.py owns
 
 
 class _Table:
@@ -159,6 +160,11 @@ def model_from_calibration(plant_table: Mapping[str, Any],
     path = Path(calibration_path) if calibration_path is not None else None
     if not isinstance(plant_table, Mapping):
         raise ConfigError(path, "plant", "a table", plant_table)
+    for key in plant_table:
+        if key not in _OWN | _RIG:
+            known = ", ".join(sorted(_OWN | _RIG))
+            raise ConfigError(path, f"plant.{key}", f"one of the known keys and tables ({known})",
+                              "an unknown key")
     raw = plant_table.get("structure")
     kind = raw.get("kind") if isinstance(raw, Mapping) else None
     if kind not in ("beam", "plate", "ansys"):
@@ -206,8 +212,8 @@ def plant_from_calibration(plant_table: Mapping[str, Any],
     """The simulator's plant: the reduced, named ``control.StateSpace`` of a ``[plant]`` table.
 
     Inputs are the actuator voltages (V) then the ``[plant.forces]`` (N); outputs the sensor
-    voltages (V). Keys of ``[plant]`` other than the models part's sub-tables (``source``, ...)
-    belong to the rig and are ignored here.
+    voltages (V). ``source``, ``model`` and ``description`` belong to the rig
+    (labrig/calibration.py); any other key of ``[plant]`` is an error (a misspelt table).
 
     Example:
         >>> sys = plant_from_calibration({"structure": {"kind": "beam", "n_elements": 20},

@@ -312,10 +312,10 @@ def plate(
 
     Ex = {mn: _scaled(*mn, a) for mn in _I}
     Ey = {mn: _scaled(*mn, b) for mn in _I}
-    d = lambda i, j: Dstar[:, i, j][:, None, None]  # noqa: E731
-    Ke = (d(0, 0) * _kron(Ex[2, 2], Ey[0, 0]) + d(1, 1) * _kron(Ex[0, 0], Ey[2, 2])
-          + d(0, 1) * (_kron(Ex[2, 0], Ey[0, 2]) + _kron(Ex[0, 2], Ey[2, 0]))
-          + 4 * d(2, 2) * _kron(Ex[1, 1], Ey[1, 1]))
+    d = Dstar[:, :, :, None, None]  # (ne, 3, 3, 1, 1) against (ne, 16, 16) element matrices
+    Ke = (d[:, 0, 0] * _kron(Ex[2, 2], Ey[0, 0]) + d[:, 1, 1] * _kron(Ex[0, 0], Ey[2, 2])
+          + d[:, 0, 1] * (_kron(Ex[2, 0], Ey[0, 2]) + _kron(Ex[0, 2], Ey[2, 0]))
+          + 4 * d[:, 2, 2] * _kron(Ex[1, 1], Ey[1, 1]))
     Me = rho_h[:, None, None] * _kron(Ex[0, 0], Ey[0, 0])
 
     nx1 = xs.size
