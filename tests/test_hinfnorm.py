@@ -319,6 +319,16 @@ def test_hamiltonian_eigenvalue_routes_agree() -> None:
         assert spectral_distance(ham.squared_eigvals(), mu) <= 1e-10 * scale**2
 
 
+def test_hessenberg_eigenvalues_against_numpy() -> None:
+    from labrig.synthesis._hamiltonian import hessenberg_eigvals
+
+    rng = np.random.default_rng(6)
+    for n in (1, 7, 60):
+        Hk = np.triu(rng.standard_normal((n, n)), -1)
+        lam = np.linalg.eigvals(Hk)
+        assert spectral_distance(hessenberg_eigvals(Hk), lam) <= 1e-10 * np.abs(lam).max()
+
+
 def spectral_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Largest distance from an element of either set to the nearest element of the other."""
     d = np.abs(a[:, None] - b[None, :])

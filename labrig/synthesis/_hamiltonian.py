@@ -46,16 +46,22 @@ _EPS = float(np.finfo(float).eps)
 
 
 def _load_dhseqr() -> object | None:
-    """LAPACK's Hessenberg eigenvalue routine from scipy's Cython LAPACK table, or None."""
+    """LAPACK's Hessenberg eigenvalue routine ``dhseqr`` from scipy's public Cython LAPACK table
+    (``scipy.linalg.cython_lapack``), callable through ctypes; None when unavailable or when its
+    signature is not the expected LP64 one."""
     try:
         capsule = scipy.linalg.cython_lapack.__pyx_capi__["dhseqr"]
-        api = ctypes.pythonapi
+        base = ctypes.pythonapi
+        api = ctypes.PyDLL(base._name, handle=base._handle)  # private argtypes / restype
         api.PyCapsule_GetName.restype = ctypes.c_char_p
         api.PyCapsule_GetName.argtypes = [ctypes.py_object]
         api.PyCapsule_GetPointer.restype = ctypes.c_void_p
         api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-        ptr = api.PyCapsule_GetPointer(capsule, api.PyCapsule_GetName(capsule))
-    except (AttributeError, KeyError, TypeError, ValueError):
+        signature = api.PyCapsule_GetName(capsule)
+        ptr = api.PyCapsule_GetPointer(capsule, signature)
+    except (AttributeError, KeyError, TypeError, ValueError, OSError):
+        return None
+    if not ptr or signature.count(b"int *") != 7 or b"int64" in signature:
         return None
     ip = ctypes.POINTER(ctypes.c_int)
     dp = ctypes.POINTER(ctypes.c_double)
