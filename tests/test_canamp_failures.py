@@ -10,6 +10,7 @@ import uuid
 import can
 import numpy as np
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from drivers.base import DriverError, Fault, FaultError
 from drivers.canamp import CanAmplifier, SimAmplifierNode
@@ -264,3 +265,50 @@ def test_standalone_node_refuses_enable_without_a_host_heartbeat_and_times_out()
         assert rec.wait_for("AmpAck", Sequence=3, Result=int(AckResult.BAD_CHANNEL))
     host.shutdown()
     rec.stop()
+
+
+class ControllerBus(VirtualBus):
+    """The virtual bus plus the two things only a CAN controller can do: report its state
+    (bus.state, as pcan or kvaser do) and refuse to send (a socketcan send fails with ENOBUFS or
+    ENETDOWN once the controller is bus-off). This is the hardware boundary, so it is stood in."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.reported_state = can.BusState.ACTIVE
+        self.refuse_sends = False
+
+    @property
+    def state(self):
+        return self.reported_state
+
+    def send(self, msg, timeout=None):
+        if self.refuse_sends:
+            raise can.CanOperationError("No buffer space available", 105)
+        super().send(msg, timeout)
+
+
+@pytest.mark.parametrize("how", ["state", "sends"])
+def test_bus_off_reported_by_the_controller_ends_the_run(how, stage):
+    channel = f"canamp-ctrl-{uuid.uuid4().hex}"
+    events = []
+    with SimAmplifierNode(channel, channels=2, power_stage=stage) as node:
+        bus = ControllerBus(channel=channel)
+        amp = CanAmplifier(bus, ["act1", "act2"], limits_v=(-50.0, 150.0), on_fault=events.append,
+                           **{**RELAXED, "node_watchdog_s": 0.25})
+        amp.enable()
+        assert stage.enabled.all()
+        if how == "state":
+            bus.reported_state = can.BusState.ERROR
+            expected = "controller reports bus-off"
+        else:
+            bus.refuse_sends = True
+            expected = "3 sends in a row failed: No buffer space"
+        assert amp.wait_fail_safe(2.0)
+        assert events[0].fault == Fault.BUS_OFF and expected in events[0].message
+        # the fail-safe DISABLE (if it gets out) or else the node's watchdog disables the node;
+        # the host heartbeat has stopped either way, so the watchdog fires in the end
+        assert wait_until(lambda: not node.enabled.any() and not stage.enabled.any(), 1.0)
+        assert wait_until(lambda: node.host_lost, 1.0)
+        with pytest.raises(FaultError, match="bus-off|sends in a row"):
+            amp.check()
+        amp.close()

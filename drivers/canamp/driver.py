@@ -157,6 +157,9 @@ class CanAmplifier(Amplifier):
                 "heartbeat_timeout_s must exceed twice heartbeat_period_s and node_watchdog_s "
                 "must exceed heartbeat_period_s"
             )
+        if node_watchdog_s > 65.535:
+            raise ValueError(f"node_watchdog_s must be at most 65.535 s (TimeoutMs is 16 bits), "
+                             f"got {node_watchdog_s}")
         if not isinstance(retries, int) or retries < 0:
             raise ValueError(f"retries must be a non-negative integer, got {retries!r}")
         gain = self._per_channel_gain(gain_v_per_v)
@@ -210,6 +213,7 @@ class CanAmplifier(Amplifier):
         self.counters = {"frames_tx": 0, "frames_rx": 0, "bus_errors": 0, "retries": 0,
                          "other_frames": 0}
         self._error_passive = False
+        self._state_supported = True
         self._node_state: int | None = None
         self._node_channel_count: int | None = None
         self._last_heartbeat: float | None = None
@@ -649,7 +653,7 @@ class CanAmplifier(Amplifier):
                     break
                 self._trip(Fault.BUS_OFF, None, f"receiving failed: {exc}")
                 time.sleep(0.01)
-            except Exception as exc:  # noqa: BLE001 - supervision must outlive any bad frame
+            except Exception as exc:  # supervision must outlive any bad frame: trip, go on
                 self._trip(Fault.COMMAND_FAILED, None,
                            f"supervision failed on a received frame: {exc!r}")
             now = time.monotonic()
@@ -659,10 +663,24 @@ class CanAmplifier(Amplifier):
                 next_heartbeat = max(next_heartbeat + self.heartbeat_period_s, now)
             if now >= next_state_check:
                 next_state_check = now + 0.05
-                if self.bus.state is can.BusState.ERROR:
-                    self._trip(Fault.BUS_OFF, None, "the CAN controller reports bus-off")
+                self._check_bus_state()
             if self._connected.is_set() and self._fault_event is None:
                 self._check_timeouts(now)
+
+    def _check_bus_state(self) -> None:
+        """Bus-off as the interface reports it (``bus.state``, where the interface knows it)."""
+        if not self._state_supported:
+            return
+        try:
+            state = self.bus.state
+        except NotImplementedError:
+            self._state_supported = False
+            return
+        except (can.CanError, OSError) as exc:
+            self._trip(Fault.BUS_OFF, None, f"the CAN interface cannot report its state: {exc}")
+            return
+        if state is can.BusState.ERROR:
+            self._trip(Fault.BUS_OFF, None, "the CAN controller reports bus-off")
 
     def _check_timeouts(self, now: float) -> None:
         with self._lock:

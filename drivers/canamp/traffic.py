@@ -91,7 +91,7 @@ class TrafficLog(can.Listener):
                 return
             try:
                 self._writer.on_message_received(msg)
-            except Exception as exc:  # noqa: BLE001 - any writer failure ends the log, not the run
+            except Exception as exc:  # any writer failure ends the log, never the run
                 self.error = exc
                 self._stopped = True
                 return
