@@ -9,6 +9,8 @@ import uuid
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from drivers.base import DriverError, Fault, FaultError
 from drivers.canamp import CanAmplifier, SimAmplifierNode, open_amplifier
@@ -328,3 +330,18 @@ def test_host_heartbeats_count_up_while_connected(rig):
     counters = [s["Counter"] for _, _, s in rec.frames(mark, ("HostHeartbeat",))]
     assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:], strict=False))
     assert {s["State"] for _, _, s in rec.frames(mark, ("HostHeartbeat",))} == {1}
+
+
+@given(u=st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2))
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_clamped_inputs_never_drive_the_output_past_the_limits(rig, u):
+    _, _, amp = rig
+    clamped = amp.clamp_input_v(np.array(u))
+    out_v = clamped * amp.gain_v_per_v
+    limits = amp.limits_v
+    assert np.all(out_v >= limits[:, 0] - 1e-9) and np.all(out_v <= limits[:, 1] + 1e-9)
+    assert np.array_equal(amp.clamp_input_v(clamped), clamped)  # idempotent
+    inside = (np.array(u) * amp.gain_v_per_v >= limits[:, 0]) & (
+        np.array(u) * amp.gain_v_per_v <= limits[:, 1])
+    assert np.array_equal(clamped[inside], np.array(u)[inside])  # untouched within the limits
