@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import control
 import numpy as np
+import scipy.optimize
 
 from labrig.errors import ConfigError
 
@@ -36,8 +37,15 @@ BEAM_LENGTH_M, BEAM_WIDTH_M, BEAM_THICKNESS_M = 0.250, 0.028, 0.55e-3
 BEAM_PATCH_M = {"act1": (0.005, 0.055), "act2": (0.120, 0.170), "sensor": (0.005, 0.055)}
 BEAM_PATCH_WIDTH_M, PATCH_THICKNESS_M = 0.025, 0.5e-3
 BEAM_PATCH_CAPACITANCE_F = 3.87e-8
-# Clamped-free beam: roots of 1 + cos(bL) cosh(bL) = 0 (Euler-Bernoulli).
-CANTILEVER_BETA_L = (1.875104, 4.694091, 7.854757, 10.995541, 14.137168)
+
+
+def _root(equation, guess: float) -> float:
+    return float(scipy.optimize.brentq(equation, guess - 0.05, guess + 0.05, xtol=1e-14))
+
+
+# Clamped-free beam: roots of 1 + cos(bL) cosh(bL) = 0 (Euler-Bernoulli), to full precision.
+CANTILEVER_BETA_L = tuple(_root(lambda b: 1.0 + np.cos(b) * np.cosh(b), g)
+                          for g in (1.8751, 4.6941, 7.8548, 10.9955, 14.1372))
 
 # Plate: 0.36 m from the clamped edge to the free edge, 0.33 m along it, 0.5 mm steel, 25 x 25 mm
 # patches on a 5 x 5 grid. Modes: the lab's four reported frequencies, shapes assigned by analogy
@@ -47,7 +55,8 @@ PLATE_PATCH_SIDE_M = 0.025
 PLATE_PATCH_CAPACITANCE_F = 1.94e-8
 PLATE_MODES_HZ = (3.589, 10.533, 22.293, 31.01)
 PLATE_MODE_SHAPES = ((1, 0), (1, 1), (1, 2), (2, 0))  # (cantilever index, free-free index)
-FREE_FREE_BETA_L = 4.730041  # first elastic free-free beam mode
+# First elastic free-free beam mode: root of cos(bL) cosh(bL) = 1.
+FREE_FREE_BETA_L = _root(lambda b: np.cos(b) * np.cosh(b) - 1.0, 4.7300)
 
 
 def _cantilever(beta_l: float, length_m: float, x: np.ndarray) -> tuple[np.ndarray, ...]:
