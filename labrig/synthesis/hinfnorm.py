@@ -509,9 +509,10 @@ class _Peak:
         """``(indices, sigma_max, slopes)`` for the candidates ``w`` whose ``sigma_max`` may be
         within ``keep`` of the largest: ``||G||_F >= sigma_max`` is compared with the lower bound
         ``||G^H u0||`` (u0 the largest column of G, normalised), tight for the nearly rank-one
-        ``G`` of a resonance; only those candidates get a derivative and an SVD."""
+        ``G`` of a resonance; only those candidates get a derivative and an SVD (small systems
+        skip the screening)."""
         K = w.size
-        if K > 4:
+        if K > 4 and self.fr.poles.size >= _LARGE_STATES:
             G = self.fr.response(w / self.dt if self.dt else w)
             P = G.real**2 + G.imag**2
             cols = P.sum(axis=1)
@@ -623,7 +624,7 @@ def _hinfnorm(
         w = abs(math.atan2(p.imag, p.real)) / dt if dt else abs(p.imag)
         return math.inf, float(w)
     p, m = D.shape
-    d_norm = float(_sigma_max(D[None].astype(complex))[0]) if D.size else 0.0
+    d_norm = float(_sigma_max(D[None].astype(complex))[0]) if D.any() else 0.0
     if poles.size == 0 or p == 0 or m == 0 or not B.any() or not C.any():
         return d_norm, 0.0
 
