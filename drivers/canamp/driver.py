@@ -673,11 +673,11 @@ class CanAmplifier(Amplifier):
             return
         try:
             state = self.bus.state
-        except NotImplementedError:
-            self._state_supported = False
-            return
         except (can.CanError, OSError) as exc:
             self._trip(Fault.BUS_OFF, None, f"the CAN interface cannot report its state: {exc}")
+            return
+        except Exception:  # an interface without a state getter: rely on error frames and sends
+            self._state_supported = False
             return
         if state is can.BusState.ERROR:
             self._trip(Fault.BUS_OFF, None, "the CAN controller reports bus-off")
