@@ -267,3 +267,18 @@ def test_the_registry_opens_the_sim_backend_with_settings() -> None:
     assert amp.limits_v.tolist() == [[-50.0, 150.0]]
     with pytest.raises(ValueError, match="unknown simulated DAQ setting"):
         sim.open_daq({"sede": 3}, plant=_static(), ai_channels=["ai0"], ao_channels=["ao0"])
+
+
+def test_the_structure_keeps_vibrating_across_rate_changes() -> None:
+    lag = control.ss([[-5.0]], [[5.0]], [[1.0]], [[0.0]])
+    daq, _, ai, ao = _daq(lag, mode=TimingMode.CONTINUOUS, rate=1000.0)
+    ao.write(np.ones((200, 1)))
+    before = ai.read(200)[-1, 0]
+    for rate in (2000.0, 1000.0):
+        daq.stop()
+        ai, _ = daq.configure(Timing(TimingMode.CONTINUOUS, rate), {"s": ChannelSpec("ai0")},
+                              {"u": ChannelSpec("ao0")})
+        daq.start()
+        first = ai.read(1)[0, 0]
+        assert first == pytest.approx(before, abs=0.01)  # no jump: the state carried over
+        before = ai.read(50)[-1, 0]

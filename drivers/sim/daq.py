@@ -243,8 +243,14 @@ class SimDaq(Daq):
 
     # -- set-up --------------------------------------------------------------------------------
     def _discrete_plant(self, rate_hz: float) -> DiscretePlant:
-        if rate_hz in self._plants:
-            return self._plants[rate_hz]
+        """The plant discretised for ``rate_hz`` (cached), carrying on from the current state."""
+        plant = self._plants.get(rate_hz) or self._discretise(rate_hz)
+        if self.plant is not None and plant is not self.plant:
+            plant.state = self.plant.state
+        self._plants[rate_hz] = plant
+        return plant
+
+    def _discretise(self, rate_hz: float) -> DiscretePlant:
         if self._a.shape[0] == 0:
             ad, bd = self._a, self._b
         elif self._dt == 0.0:
@@ -256,11 +262,7 @@ class SimDaq(Daq):
                     f"{rate_hz} Hz (dt = {1.0 / rate_hz} s); give a continuous plant or match "
                     "the rates")
             ad, bd = self._a, self._b
-        plant = DiscretePlant(ad, bd, self._c, self._d)
-        if self.plant is not None:
-            plant.state = self.plant.state
-        self._plants[rate_hz] = plant
-        return plant
+        return DiscretePlant(ad, bd, self._c, self._d)
 
     def configure(
         self,
