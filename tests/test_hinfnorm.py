@@ -3,6 +3,7 @@ SVD and finite differences."""
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import control
@@ -270,8 +271,8 @@ def test_highest_peak_not_at_the_least_damped_mode() -> None:
 def test_certification_finds_a_peak_the_candidates_missed(monkeypatch: pytest.MonkeyPatch) -> None:
     # keep only the single most promising pole frequency as a start: the Hamiltonian level test
     # must then find the real peak (Bruinsma-Steinbuch iteration), on both eigenvalue routes
-    import labrig.synthesis.hinfnorm as module
-
+    # the package re-exports the function under the module's name: fetch the module itself
+    module = importlib.import_module("labrig.synthesis.hinfnorm")
     monkeypatch.setattr(module, "_MAX_POLE_CANDIDATES", 1)
     rng = np.random.default_rng(31)
     for n_states in (20, 60):
@@ -483,10 +484,8 @@ def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
 def test_docstring_examples() -> None:
     import doctest
 
-    import labrig.synthesis._hamiltonian as ham_module
-    import labrig.synthesis.hinfnorm as module
-
-    for mod in (module, ham_module):
+    for name in ("labrig.synthesis.hinfnorm", "labrig.synthesis._hamiltonian"):
+        mod = importlib.import_module(name)
         result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0
         assert result.failed == 0
