@@ -1,0 +1,281 @@
+"""The optimal full-order H-infinity level of a plant, always verified on the plant itself.
+
+``hinfsyn_reference`` is the bound a structured design is compared with: no controller of any order
+or structure reaches a lower closed-loop norm. Two routes:
+
+- ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), used when its rank
+  conditions hold (D12 of full column rank, D21 of full row rank);
+- ``"riccati"``: otherwise (or when SB10AD fails), the plant is regularised by ``eps`` (extra
+  performance outputs ``eps [x; u]`` and exogenous inputs ``eps [w_x; w_y]``, which can only raise
+  the optimal level and restore the rank conditions), the level is found by a bisection on gamma
+  with the two-Riccati test in the general form with D11 (Doyle, Glover, Khargonekar & Francis
+  1989, "State-space solutions to standard H2 and H-infinity control problems"; Glover & Doyle
+  1988, "State-space formulae for all stabilizing controllers that satisfy an H-infinity-norm bound
+  and relations to risk sensitivity"), and a controller at that level comes from SLICOT SB10FD.
+
+Either way the returned ``gamma`` is the H-infinity norm of the closed loop of the returned
+controller with the *original* plant, recomputed by :func:`hinfnorm` (SB10AD's reported gamma, and
+the regularised level, can be lower than what the controller achieves).
+
+Example::
+
+    >>> import control, numpy as np
+    >>> P = control.ss([[1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [2, 0]])
+    >>> ref = hinfsyn_reference(P, nmeas=1, ncon=1)
+    >>> ref.method, ref.gamma >= ref.gamma_reported * (1 - 1e-9)
+    ('sb10ad', True)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.linalg
+import slycot
+
+from labrig.synthesis.hinfnorm import hinfnorm
+from labrig.synthesis.lft import PlantParts, lft, split_plant
+
+
+@dataclass(frozen=True)
+class ReferenceResult:
+    """``gamma``: the verified closed-loop norm of ``controller`` on the plant; ``gamma_reported``:
+    the level the solver reported (SB10AD's gamma, or the regularised bisection level);
+    ``method``: ``"sb10ad"`` or ``"riccati"``; ``regularization``: the eps used (0 for SB10AD)."""
+
+    gamma: float
+    gamma_reported: float
+    controller: control.StateSpace
+    method: str
+    regularization: float
+
+
+def _full_rank(M: np.ndarray, rows: bool) -> bool:
+    if M.size == 0:
+        return False
+    k = M.shape[0] if rows else M.shape[1]
+    s = np.linalg.svd(M, compute_uv=False)
+    return s.size >= k and s[k - 1] > 1e-10 * max(1.0, s[0])
+
+
+def _stable_subspace_ric(H: np.ndarray, tol: float) -> np.ndarray | None:
+    """Stabilising solution X of the Riccati equation of Hamiltonian H, or None when H is not in
+    dom(Ric) (eigenvalues on the imaginary axis, or a singular X1)."""
+    n = H.shape[0] // 2
+    lam = np.linalg.eigvals(H)
+    if np.min(np.abs(lam.real)) <= tol * max(1.0, float(np.max(np.abs(lam)))):
+        return None
+    T, Z, sdim = scipy.linalg.schur(H, sort="lhp")
+    if sdim != n:
+        return None
+    X1, X2 = Z[:n, :n], Z[n:, :n]
+    if np.linalg.cond(X1) > 1e12:
+        return None
+    X = np.linalg.solve(X1.T, X2.T).T
+    return 0.5 * (X + X.T)
+
+
+def riccati_feasible(parts: PlantParts, gamma: float, tol: float = 1e-9) -> bool:
+    """DGKF / Glover-Doyle test: does a controller reach ``||T_zw|| < gamma``?
+
+    ``parts`` is a :class:`~labrig.synthesis.lft.PlantParts` with D12 of full column rank, D21 of
+    full row rank and no imaginary-axis zeros of P12, P21 (a regularised plant satisfies this).
+    Conditions: gamma above the D11 bound, stabilising Riccati solutions X, Y >= 0 of the two
+    Hamiltonians (with ``R = D1.^T D1. - diag(gamma^2 I, 0)``), and ``rho(X Y) < gamma^2``.
+
+    Example::
+
+        >>> import control
+        >>> from labrig.synthesis.lft import split_plant
+        >>> D = [[0, 0, 0], [0, 0, 1], [0, 1, 0]]
+        >>> parts = split_plant(control.ss([[-1.0]], [[1, 0, 1]], [[1], [0], [1]], D), 1, 1)
+        >>> riccati_feasible(parts, 10.0), riccati_feasible(parts, 0.1)
+        (True, False)
+    """
+    A, B1, B2, C1, C2, D11, D12, D21 = (
+        parts.A, parts.B1, parts.B2, parts.C1, parts.C2, parts.D11, parts.D12, parts.D21,
+    )
+    n, nw, nu, nz, ny = parts.sizes
+    g2 = gamma * gamma
+    # D11 condition: the parts of D11 no controller can act on.
+    U, s, _ = np.linalg.svd(D12)
+    Uperp = U[:, nu:]
+    _, s, Vh = np.linalg.svd(D21)
+    Vperp = Vh[ny:, :].T
+    d11_bound = max(
+        np.linalg.norm(Uperp.T @ D11, 2) if Uperp.size else 0.0,
+        np.linalg.norm(D11 @ Vperp, 2) if Vperp.size else 0.0,
+    )
+    if gamma <= d11_bound * (1 + tol):
+        return False
+    B = np.hstack([B1, B2])
+    D1 = np.hstack([D11, D12])
+    R = D1.T @ D1 - scipy.linalg.block_diag(g2 * np.eye(nw), np.zeros((nu, nu)))
+    Ri = np.linalg.solve(R, np.eye(R.shape[0]))
+    H = np.block([[A, np.zeros((n, n))], [-C1.T @ C1, -A.T]]) - np.vstack(
+        [B, -C1.T @ D1]
+    ) @ Ri @ np.hstack([D1.T @ C1, B.T])
+    C = np.vstack([C1, C2])
+    Dc = np.vstack([D11, D21])
+    Rt = Dc @ Dc.T - scipy.linalg.block_diag(g2 * np.eye(nz), np.zeros((ny, ny)))
+    Rti = np.linalg.solve(Rt, np.eye(Rt.shape[0]))
+    J = np.block([[A.T, np.zeros((n, n))], [-B1 @ B1.T, -A]]) - np.vstack(
+        [C.T, -B1 @ Dc.T]
+    ) @ Rti @ np.hstack([Dc @ B1.T, C])
+    X = _stable_subspace_ric(H, tol)
+    if X is None:
+        return False
+    Y = _stable_subspace_ric(J, tol)
+    if Y is None:
+        return False
+    scale = max(1.0, float(np.max(np.abs(X))), float(np.max(np.abs(Y))))
+    if min(np.min(np.linalg.eigvalsh(X)), np.min(np.linalg.eigvalsh(Y))) < -1e-8 * scale:
+        return False
+    return float(np.max(np.abs(np.linalg.eigvals(X @ Y)))) < g2 * (1 - tol)
+
+
+def _regularise(P: control.StateSpace, nmeas: int, ncon: int, eps: float) -> control.StateSpace:
+    """P with extra outputs ``eps [x; u]`` (before y) and inputs ``eps [w_x; w_y]`` (before u)."""
+    p = split_plant(P, nmeas, ncon)
+    n, nw, nu, nz, ny = p.sizes
+    Z = np.zeros
+    B1 = np.hstack([p.B1, eps * np.eye(n), Z((n, ny))])
+    C1 = np.vstack([p.C1, eps * np.eye(n), Z((nu, n))])
+    D11 = np.zeros((nz + n + nu, nw + n + ny))
+    D11[:nz, :nw] = p.D11
+    D12 = np.vstack([p.D12, Z((n, nu)), eps * np.eye(nu)])
+    D21 = np.hstack([p.D21, Z((ny, n)), eps * np.eye(ny)])
+    return control.ss(
+        p.A,
+        np.hstack([B1, p.B2]),
+        np.vstack([C1, p.C2]),
+        np.block([[D11, D12], [D21, np.zeros((ny, nu))]]),
+    )
+
+
+def _verified(P: control.StateSpace, K: control.StateSpace, nmeas: int, ncon: int) -> float:
+    return float(hinfnorm(lft(P, K, nmeas, ncon))[0])
+
+
+def hinfsyn_reference(
+    P: control.StateSpace,
+    nmeas: int,
+    ncon: int,
+    regularization: float = 1e-6,
+    rtol: float = 1e-6,
+    method: str = "auto",
+) -> ReferenceResult:
+    """Optimal full-order H-infinity level of P, verified on P (see the module docstring).
+
+    P (continuous ``control.StateSpace``) has inputs ``[w; u]`` and outputs ``[z; y]``;
+    ``method`` is ``"auto"`` (SB10AD when its rank conditions hold, else the Riccati route),
+    ``"sb10ad"`` or ``"riccati"``. The Riccati route tries eps = ``regularization`` times 10, 1,
+    0.1 and 0.01 (relative to the largest entry of P's matrices) until two agree to 1e-5, and keeps
+    the lowest verified level; ``rtol`` is the relative accuracy of its bisection on gamma.
+
+    Example::
+
+        >>> import control, numpy as np
+        >>> P = control.ss([[1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [0, 0]])
+        >>> ref = hinfsyn_reference(P, 1, 1)          # D21 = 0: the Riccati route
+        >>> ref.method, round(ref.gamma, 3)
+        ('riccati', 1.0)
+    """
+    parts = split_plant(P, nmeas, ncon)
+    if parts.dt != 0:
+        raise ValueError("hinfsyn_reference needs a continuous-time plant (P.dt == 0)")
+    D22 = parts.D22
+    P0 = P
+    if np.any(D22):
+        D = np.array(P.D, dtype=float)
+        D[-nmeas:, -ncon:] = 0.0
+        P0 = control.ss(P.A, P.B, P.C, D)
+
+    def undo_d22(K0: control.StateSpace) -> control.StateSpace:
+        if not np.any(D22):
+            return K0
+        return control.feedback(K0, control.ss(D22), sign=-1)
+
+    if method not in ("auto", "sb10ad", "riccati"):
+        raise ValueError(f"method must be 'auto', 'sb10ad' or 'riccati', got {method!r}")
+    regular = _full_rank(parts.D12, rows=False) and _full_rank(parts.D21, rows=True)
+    if method == "sb10ad" and not regular:
+        raise ValueError(
+            "method='sb10ad' needs D12 of full column rank and D21 of full row rank"
+        )
+    if regular and method != "riccati":
+        try:
+            K0, _, gam, _ = control.hinfsyn(P0, nmeas, ncon)
+        except Exception:  # noqa: BLE001 - SB10AD signals failures of its assumptions by raising
+            K0 = None
+        if K0 is not None:
+            K = undo_d22(K0)
+            return ReferenceResult(_verified(P, K, nmeas, ncon), float(gam), K, "sb10ad", 0.0)
+    scale = max(1.0, float(np.max(np.abs(np.block([[P.A, P.B], [P.C, P.D]])))))
+    best: ReferenceResult | None = None
+    previous = np.inf
+    for factor in (10.0, 1.0, 0.1, 0.01):
+        eps = regularization * factor * scale
+        found = _riccati_route(P, P0, nmeas, ncon, eps, rtol, undo_d22)
+        if found is None:
+            continue
+        if best is None or found.gamma < best.gamma:
+            best = found
+        if abs(found.gamma - previous) <= 1e-5 * found.gamma:
+            break
+        previous = found.gamma
+    if best is None:
+        raise ValueError(
+            "P: no stabilising full-order controller was found (is (A, B2) stabilisable and "
+            "(C2, A) detectable?)"
+        )
+    return best
+
+
+def _riccati_route(
+    P: control.StateSpace,
+    P0: control.StateSpace,
+    nmeas: int,
+    ncon: int,
+    eps: float,
+    rtol: float,
+    undo_d22: Callable[[control.StateSpace], control.StateSpace],
+) -> ReferenceResult | None:
+    """Bisection with :func:`riccati_feasible` on the plant regularised by ``eps``, a controller
+    from SB10FD slightly above the level, verified on P; None when a step fails numerically."""
+    pr = split_plant(_regularise(P0, nmeas, ncon, eps), nmeas, ncon)
+    lo, hi = 0.0, 1.0
+    while not riccati_feasible(pr, hi):
+        lo, hi = hi, 2.0 * hi
+        if hi > 1e12:
+            return None
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if riccati_feasible(pr, mid):
+            hi = mid
+        else:
+            lo = mid
+    n, nw, nu, nz, ny = pr.sizes
+    A = pr.A
+    B = np.hstack([pr.B1, pr.B2])
+    C = np.vstack([pr.C1, pr.C2])
+    D = np.block([[pr.D11, pr.D12], [pr.D21, pr.D22]])
+    best: tuple[float, control.StateSpace] | None = None
+    for margin in (1e-5, 1e-4, 1e-3, 1e-2):
+        level = hi * (1 + margin)
+        try:
+            Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, nw + nu, nz + ny, ncon, nmeas, level, A, B, C, D)
+        except Exception:  # noqa: BLE001 - SB10FD reports an unreachable level by raising
+            continue
+        K = undo_d22(control.ss(Ak, Bk, Ck, Dk))
+        g = _verified(P, K, nmeas, ncon)
+        if np.isfinite(g) and (best is None or g < best[0]):
+            best = (g, K)
+        if best is not None and best[0] <= level * (1 + 1e-6):
+            break
+    if best is None:
+        return None
+    return ReferenceResult(best[0], float(hi), best[1], "riccati", eps)
