@@ -72,6 +72,17 @@ def main() -> None:
           f"arrival to the write); ratio to target {best * 1e6 / TARGET_US:.2f} "
           f"(below 1 meets it), to anchor {best / anchor:.2f}")
     print(f"a paced loop at 10 kHz would leave {100e-6 / best:.1f}x headroom")
+    with Rig.open("plate", backend="sim") as plate:
+        rate = plate.sample_rate_hz
+        gain = -0.5 * np.eye(25)
+        local = control.ss([], [], [], gain, 1 / rate, inputs=list(plate.sensors),
+                           outputs=list(plate.actuators))
+        m = n // 5
+        start = time.perf_counter()
+        run_loop(plate, StateSpaceController(local, ramp_s=0.0), n_samples=m)
+        plate_us = (time.perf_counter() - start) / m * 1e6
+    print(f"plate, 25 sensors -> 25 x 25 static controller -> 25 actuators: {plate_us:.2f} us/"
+          f"iteration ({1e6 / rate / plate_us:.0f}x headroom at the plate's {rate:g} Hz)")
 
 
 if __name__ == "__main__":
