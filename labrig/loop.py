@@ -21,11 +21,15 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drivers.base import TimingMode
 from labrig.controllers import Controller
+
+if TYPE_CHECKING:
+    from labrig.rig import Rig
 
 DEFAULT_BLOCK_S = 0.01
 SCALAR_CHANNELS = 8
@@ -71,7 +75,7 @@ class LoopResult:
 
 
 def run_loop(
-    rig: object,
+    rig: Rig,
     controller: Controller | None,
     duration_s: float | None = None,
     *,
