@@ -23,14 +23,15 @@ def test_the_shipped_calibrations_load_with_their_channel_maps() -> None:
     assert beam.actuators["act1"].limits_v == (-50.0, 150.0)
     assert beam.sensors["sensor"].front_end.corner_hz == pytest.approx(
         1 / (2 * math.pi * 1e7 * 3.87e-8))
-    assert beam.plant.source == "placeholder" and beam.daq.backend == "sim"
+    assert beam.plant.source in ("placeholder", "fem", "file") and beam.daq.backend == "sim"
     plate = load_calibration(find_calibration("plate"))
     assert list(plate.actuators) == [f"act{i:02d}" for i in range(1, 26)]
     assert list(plate.sensors) == [f"sen{i:02d}" for i in range(1, 26)]
     channels = [plate.sensors[f"sen{i:02d}"].daq_channel for i in (1, 13, 25)]
     assert channels == ["ai0", "ai12", "ai24"]
     assert plate.sensors["sen13"].volts_per_unit == pytest.approx(-1.94)
-    assert "THIS IS A PLACEHOLDER" in beam.text and "THIS IS A PLACEHOLDER" in plate.text
+    for cal in (beam, plate):  # a placeholder plant says so in the file
+        assert cal.plant.source != "placeholder" or "THIS IS A PLACEHOLDER" in cal.text
     assert {"beam", "plate"} <= set(list_calibrations())
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from _rigfiles import shipped, write_calibration
 
 from labrig.cli import main
 
@@ -32,9 +33,12 @@ def test_run_passes_arguments_and_returns_the_exit_code(tmp_path, monkeypatch, c
 
 
 def test_beam_modes_finds_the_plant_resonances(tmp_path, capsys) -> None:
+    data = shipped("beam")
+    data["plant"] = {"source": "placeholder"}  # the five documented placeholder modes
+    rig = write_calibration(tmp_path, data, "beam")
     figure = tmp_path / "modes.png"
-    assert main(["run", "beam-modes", "--period", "4", "--periods", "2", "--figure",
-                 str(figure)]) == 0
+    assert main(["run", "beam-modes", "--rig", str(rig), "--period", "4", "--periods", "2",
+                 "--figure", str(figure)]) == 0
     out = capsys.readouterr().out
     rows = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
     errors = [abs(float(r[4])) for r in rows]

@@ -27,17 +27,18 @@ def _assert_safe(rig: Rig) -> None:
     assert np.all(rig.daq._writer.latched == 0.0)
 
 
-def test_open_by_name_gives_logical_channels_and_the_placeholder_plant() -> None:
+def test_open_by_name_gives_logical_channels_and_the_plant() -> None:
     with Rig.open("beam") as rig:
         assert rig.actuators == ("act1", "act2") and rig.sensors == ("sensor",)
-        assert rig.plant.input_labels == ["act1", "act2"]
+        assert rig.plant.input_labels[:2] == ["act1", "act2"]  # then any force inputs
         assert rig.plant.output_labels == ["sensor"]
         assert rig.limits_v.tolist() == [[-50.0, 150.0], [-50.0, 150.0]]
         assert rig.backend == "sim" and "beam" in repr(rig)
         assert rig.calibration_text.startswith("# Calibration of the cantilever beam")
     with Rig.open("plate") as plate:
         assert plate.actuators[12] == "act13" and plate.sensors[-1] == "sen25"
-        assert plate.plant.ninputs == 25 and plate.plant.noutputs == 25
+        assert plate.plant.input_labels[:25] == list(plate.actuators)
+        assert plate.plant.output_labels == list(plate.sensors)
 
 
 def test_commands_are_volts_at_the_patch_and_readings_volts_at_the_sensor(tmp_path: Path) -> None:
