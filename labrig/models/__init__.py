@@ -5,7 +5,7 @@ Quick start::
 
     from labrig import models
     b = models.beam()                      # the lab beam, 2 actuators + 1 collocated sensor
-    b.frequencies_hz[:3]                   # about 9.9, 52.4, 126 Hz with the patches
+    b.frequencies_hz[:3]                   # 9.96, 52.4, 126 Hz with the three patches
     sys = b.state_space(8, forces={"f_tip": 0.25}, static_correction=True)
     p = models.plate()                     # 5 x 5 actuators on top, 25 sensors below
     psys = p.state_space(20)               # inputs act01..act25, outputs sen01..sen25
