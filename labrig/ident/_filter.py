@@ -104,6 +104,26 @@ class ModalFilter:
             phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -self.lam[mode]], sc)
         return self._project(phi, modes, cols)
 
+    def filtered(self, s: np.ndarray) -> np.ndarray:
+        """(N, nk) complex: ``sum_{i<k} lam_l^(k-1-i) s(i)`` for every kept mode l."""
+        sc = s.astype(complex)
+        phi = np.empty((s.shape[0], self.lam.size), dtype=complex)
+        for idx, lam in enumerate(self.lam):
+            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], sc)
+        return phi
+
+    def forced_responses(self, phi: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """(ny, N, q): output ``C x`` for ``x(k+1) = F x(k) + V[:, i] s(k)``, x(0) = 0, per column
+        i of the (nx, q) ``V``, where ``phi = self.filtered(s)``."""
+        w = self.left @ V  # (nk, q)
+        ny = self.c_right.shape[0]
+        out = np.empty((ny, phi.shape[0], V.shape[1]))
+        pr, pi = phi.real, phi.imag
+        for o in range(ny):
+            m = self.c_right[o][:, None] * w
+            out[o] = pr @ m.real - pi @ m.imag
+        return out
+
     def initial_responses(self, n: int) -> np.ndarray:
         """(ny, N, nx): output ``C F^k e_m``, the free response from x(0) = e_m."""
         return self._project(self._powers(n), np.arange(self.lam.size), slice(None))

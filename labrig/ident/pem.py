@@ -32,7 +32,13 @@ from scipy import optimize
 from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
 from labrig.ident.modal import Mode, d2c, modal_table
-from labrig.ident.subspace import SubspaceResult, _scales, add_innovations_gain, n4sid
+from labrig.ident.subspace import (
+    SubspaceResult,
+    _innovations_gain,
+    _scales,
+    add_innovations_gain,
+    n4sid,
+)
 
 __all__ = ["PemResult", "initial_estimate", "pem"]
 
@@ -45,8 +51,10 @@ class PemResult:
         sys: discrete ``control.StateSpace`` (A in real modal form), with the data's channel names.
         K: (nx, ny) innovations gain (zeros for ``focus="simulation"``).
         x0: (nx,) estimated initial state of the estimation record.
-        loss_history: criterion ``sum(e^2) / (2 N ny)`` on scaled data at each accepted iterate,
-            the subspace initialisation first.
+        loss_history: criterion ``sum(e^2) / (2 N ny)`` on scaled data at each accepted iterate
+            of the final stage, its start first (for ``focus="prediction"`` the search first
+            refines the output-error model from the subspace start, then the prediction errors
+            with K from the start of this history).
         initial: the subspace estimate the search started from.
         focus: ``"prediction"`` or ``"simulation"``.
         status: message of the least-squares solver.
@@ -287,21 +295,26 @@ class _Problem:
         for m in range(nx):
             b = block_of[m]
             start, size = st.blocks[b]
+            params = [first_param[b] + q for q in range(size)]
             if st.with_k:
-                R = mf.responses(x[:, m])
-                R_block = R[:, :, start:start + size]
+                # forcings of x_m: d A[:, m] for the block's modal parameters, -K[:, o2] for C
+                V = np.zeros((nx, size + ny))
+                for q, p in enumerate(params):
+                    V[start:start + size, q] = derivs[p][1][:, m - start]
+                V[:, size:] = -K
+                R = mf.forced_responses(mf.filtered(x[:, m]), V)  # (ny, n, size + ny)
+                for q, p in enumerate(params):
+                    JT[off[0] + p] -= R[:, :, q].T
             else:
                 R_block = mf.responses(x[:, m], block=b)
-            for q in range(size):
-                p = first_param[b] + q
-                dA = derivs[p][1]
-                JT[off[0] + p] -= (R_block @ dA[:, m - start]).T
+                for p in params:
+                    JT[off[0] + p] -= (R_block @ derivs[p][1][:, m - start]).T
             for o2 in range(ny):
                 col = c_index[o2, m]
                 if col < 0:
                     continue
                 if st.with_k:
-                    JT[col] = (R @ K[:, o2]).T
+                    JT[col] = -R[:, :, size + o2].T
                 JT[col, :, o2] -= x[:, m]
         if st.with_x0:
             R0 = mf.initial_responses(n)
@@ -367,15 +380,17 @@ def pem(
     init: SubspaceResult | None = None,
     horizon: int | tuple[int, int] | None = None,
     weighting: str = "moesp",
-    method: str = "lm",
+    method: str = "auto",
     max_evaluations: int = 200,
-    tolerance: float = 1e-10,
+    tolerance: float = 1e-6,
 ) -> PemResult:
     """Prediction error estimate of ``x+ = A x + B u + K e, y = C x + D u + e`` of order ``nx``.
 
-    Starts from the subspace estimate (:func:`n4sid`, or ``init``), brought to real modal form,
-    and refines all parameters with ``scipy.optimize.least_squares`` (see the module docstring
-    for the parameterisation, which keeps every pole inside the unit circle).
+    Starts from the subspace estimate (:func:`initial_estimate`, or ``init``), brought to real
+    modal form, and refines all parameters with ``scipy.optimize.least_squares`` (see the module
+    docstring for the parameterisation, which keeps every pole inside the unit circle). With
+    ``focus="prediction"`` the output-error model is refined first, then all parameters and K
+    under the prediction-error criterion.
 
     Args:
         data: estimation record (detrend it first if it has offsets).
@@ -386,9 +401,14 @@ def pem(
         estimate_x0: estimate the initial state (else ``x0 = 0``).
         init: subspace result to start from (default: :func:`initial_estimate`).
         horizon, weighting: passed to :func:`n4sid` when ``init`` is not given.
-        method: ``"lm"`` (Levenberg-Marquardt, MINPACK) or ``"trf"`` (trust-region reflective).
+        method: ``"lm"`` (Levenberg-Marquardt, MINPACK), ``"trf"`` (trust-region reflective,
+            exact subproblems), ``"trf-lsmr"`` (trust-region reflective with LSMR subproblems,
+            which need no factorisation of the Jacobian), or ``"auto"``: ``"lm"`` while the
+            Jacobian has fewer than 2 million entries, else ``"trf-lsmr"``.
         max_evaluations: bound on the residual evaluations of the solver.
-        tolerance: relative tolerance on the cost and the step (``ftol``/``xtol``).
+        tolerance: relative tolerance on the cost, the step and the gradient (``ftol``,
+            ``xtol``, ``gtol``); 1e-6 stops when an iteration improves the loss by less than
+            a millionth.
 
     Returns:
         A :class:`PemResult`.
@@ -403,8 +423,8 @@ def pem(
         raise ValueError(f"nx must be a positive integer, got {nx!r}")
     if focus not in ("prediction", "simulation"):
         raise ValueError(f"focus must be 'prediction' or 'simulation', got {focus!r}")
-    if method not in ("lm", "trf"):
-        raise ValueError(f"method must be 'lm' or 'trf', got {method!r}")
+    if method not in ("auto", "lm", "trf", "trf-lsmr"):
+        raise ValueError(f"method must be 'auto', 'lm', 'trf' or 'trf-lsmr', got {method!r}")
     if init is None:
         init = initial_estimate(data, int(nx), horizon=horizon, weighting=weighting,
                                 feedthrough=feedthrough, estimate_x0=estimate_x0)
@@ -415,47 +435,62 @@ def pem(
     if init.sys.ninputs != data.n_inputs or init.sys.noutputs != data.n_outputs:
         raise ValueError(f"init has {init.sys.ninputs} inputs and {init.sys.noutputs} outputs, "
                          f"data has {data.n_inputs} and {data.n_outputs}")
-    with_k = focus == "prediction"
     su, sy = _scales(data.u), _scales(data.y)
     u, y = data.u / su, data.y / sy
+    ny, nu = data.n_outputs, data.n_inputs
 
-    A0 = np.asarray(init.sys.A)
-    C0 = np.asarray(init.sys.C) / sy[:, None]
-    K0 = np.asarray(init.K) * sy[None, :] if with_k else np.zeros((nx, data.n_outputs))
-    T, blocks, signs, modal0 = _to_modal(A0)
-    Ti = np.linalg.inv(T)
-    C0 = C0 @ T
-    K0 = Ti @ K0
-    st0 = _Structure(blocks, signs, [0] * len(blocks), nx, data.n_inputs, data.n_outputs,
-                     feedthrough, with_k, estimate_x0)
+    T, blocks, signs, modal0 = _to_modal(np.asarray(init.sys.A))
+    C0 = (np.asarray(init.sys.C) / sy[:, None]) @ T
+    st0 = _Structure(blocks, signs, [0] * len(blocks), nx, nu, ny, feedthrough, False,
+                     estimate_x0)
     Am = _modal_matrices(modal0, st0)[0]
     B0, D0, x00 = regress_bdx0(Am, C0, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
-    C0, B0, K0, x00, gauge = _gauge_fix(C0, B0, K0, x00, blocks)
-    st = _Structure(blocks, signs, gauge, nx, data.n_inputs, data.n_outputs, feedthrough, with_k,
-                    estimate_x0)
-    if with_k and np.max(np.abs(np.linalg.eigvals(Am - K0 @ C0))) >= 1.0:
-        K0 = np.zeros_like(K0)
-    theta0 = np.concatenate([
-        modal0, B0.T.reshape(-1), C0[st.c_free],
-        D0.reshape(-1) if feedthrough else [], K0.reshape(-1) if with_k else [],
-        x00 if estimate_x0 else [],
+    C0, B0, _, x00, gauge = _gauge_fix(C0, B0, np.zeros((nx, ny)), x00, blocks)
+    st_oe = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, False, estimate_x0)
+    options = dict(method=method, tolerance=tolerance, max_evaluations=int(max_evaluations))
+    theta0 = _pack(st_oe, modal0, B0, C0, D0, None, x00)
+    theta, prob, sol = _minimise(u, y, st_oe, theta0, **options)
+    if focus == "prediction":
+        # the prediction criterion is refined from the output-error optimum: its deterministic
+        # part is already consistent for open-loop data, and K then starts from the two-stage
+        # estimate on its residuals, so the harder, noise-coupled problem starts close by
+        A, _, B, C, D, _, x0 = _unpack(theta, st_oe)
+        K0 = _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0])
+        st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0)
+        theta_pe = _pack(st, theta[:st.n_modal], B, C, D, K0, x0)
+        theta, prob, sol = _minimise(u, y, st, theta_pe, **options)
+    else:
+        st = st_oe
+    A, _, B, C, D, K, x0 = _unpack(theta, st)
+    e = prob._evaluate(theta)[2]
+    sys = control.ss(A, B / su[None, :], C * sy[:, None], D * sy[:, None] / su[None, :], data.dt,
+                     inputs=list(data.input_names), outputs=list(data.output_names))
+    e_units = e * sy[None, :]
+    cov = e_units.T @ e_units / e_units.shape[0]
+    return PemResult(sys, K / sy[None, :], x0, prob.history, init, focus, str(sol.message),
+                     int(sol.njev or 0), cov)
+
+
+def _pack(st: _Structure, modal, B, C, D, K, x0) -> np.ndarray:
+    return np.concatenate([
+        modal, B.T.reshape(-1), C[st.c_free],
+        D.reshape(-1) if st.feedthrough else [], K.reshape(-1) if st.with_k else [],
+        x0 if st.with_x0 else [],
     ])
+
+
+def _minimise(u, y, st: _Structure, theta0, *, method, tolerance, max_evaluations):
+    """Run least_squares; returns (best parameters, problem with its history, solver result)."""
     prob = _Problem(u, y, st)
+    if method == "auto":
+        method = "lm" if y.size * theta0.size < 2_000_000 else "trf-lsmr"
+    extra = {"tr_solver": "lsmr"} if method == "trf-lsmr" else {}
     sol = optimize.least_squares(
-        prob.residuals, theta0, jac=prob.jacobian, method=method, x_scale="jac",
-        ftol=tolerance, xtol=tolerance, gtol=tolerance,
-        max_nfev=int(max_evaluations),
+        prob.residuals, theta0, jac=prob.jacobian, method=method.split("-")[0], x_scale="jac",
+        ftol=tolerance, xtol=tolerance, gtol=tolerance, max_nfev=max_evaluations, **extra,
     )
     theta = sol.x if prob.cost(sol.x) <= prob.cost(theta0) else theta0
     final_cost = prob.cost(theta)
     if not prob.history or prob.history[-1] != final_cost:
         prob.history.append(final_cost)
-    A, _, B, C, D, K, x0 = _unpack(theta, st)
-    e = prob._evaluate(theta)[2]
-    sys = control.ss(A, B / su[None, :], C * sy[:, None], D * sy[:, None] / su[None, :], data.dt,
-                     inputs=list(data.input_names), outputs=list(data.output_names))
-    K_out = K / sy[None, :]
-    e_units = e * sy[None, :]
-    cov = e_units.T @ e_units / e_units.shape[0]
-    return PemResult(sys, K_out, x0, prob.history, init, focus, str(sol.message),
-                     int(sol.njev or 0), cov)
+    return theta, prob, sol
