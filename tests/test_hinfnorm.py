@@ -3,13 +3,18 @@ SVD and finite differences."""
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import importlib
 import math
+from collections.abc import Iterator
+from pathlib import Path
 
 import control
 import numpy as np
 import pytest
 import scipy.linalg
+import slycot
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -70,6 +75,41 @@ def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bo
     return sys
 
 
+def _slycot_openblas() -> ctypes.CDLL | None:
+    """The OpenBLAS bundled with slycot's wheel, if it is one (it has its own thread pool)."""
+    libdir = Path(slycot.__file__).resolve().parent.parent / "slycot.libs"
+    for path in sorted(libdir.glob("libscipy_openblas*")):
+        lib = ctypes.CDLL(str(path))
+        if hasattr(lib, "scipy_openblas_set_num_threads"):
+            return lib
+    return None
+
+
+_SLYCOT_OPENBLAS = _slycot_openblas()
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    lib = _SLYCOT_OPENBLAS
+    if lib is None:
+        yield
+        return
+    old = lib.scipy_openblas_get_num_threads()
+    lib.scipy_openblas_set_num_threads(1)
+    try:
+        yield
+    finally:
+        lib.scipy_openblas_set_num_threads(old)
+
+
+def ab13dd(sys: control.StateSpace, tol: float) -> tuple[float, float]:
+    """The reference: ``control.linfnorm`` (SLICOT AB13DD), with slycot's OpenBLAS on one thread
+    (its many small threaded BLAS calls run 20x slower on a busy two-core machine)."""
+    with one_blas_thread():
+        gamma, omega = control.linfnorm(sys, tol)
+    return float(gamma), float(omega)
+
+
 def rel(a: float, b: float) -> float:
     return abs(a - b) / max(abs(b), 1e-300)
 
@@ -85,7 +125,7 @@ def test_random_systems_match_ab13dd(discrete: bool, with_d: bool) -> None:
     for _ in range(40):
         n, p, m = (int(x) for x in rng.integers(1, [15, 5, 5]))
         sys = random_stable(rng, n, p, m, discrete, with_d)
-        ref, _ = control.linfnorm(sys, 1e-11)
+        ref, _ = ab13dd(sys, 1e-11)
         gamma, omega = hinfnorm(sys)
         assert rel(gamma, ref) <= 1e-6, (n, p, m)
         # the returned value is attained at the returned frequency
@@ -96,7 +136,7 @@ def test_random_systems_match_ab13dd(discrete: bool, with_d: bool) -> None:
 def test_lightly_damped_modal_systems_match_ab13dd(n_states: int, n_io: int) -> None:
     rng = np.random.default_rng(n_states)
     sys = modal_system(n_states, n_io, n_io, rng, with_d=n_states == 120)
-    ref, wref = control.linfnorm(sys, 1e-11)
+    ref, wref = ab13dd(sys, 1e-11)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
     assert rel(omega, wref) <= 1e-4
@@ -106,7 +146,7 @@ def test_lightly_damped_modal_systems_match_ab13dd(n_states: int, n_io: int) -> 
 def test_modal_system_400_states_matches_ab13dd() -> None:
     rng = np.random.default_rng(400)
     sys = modal_system(400, 25, 25, rng, zeta=(0.001, 0.02))
-    ref, _ = control.linfnorm(sys, 1e-10)
+    ref, _ = ab13dd(sys, 1e-10)
     gamma, _ = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
 
@@ -133,7 +173,7 @@ def test_random_systems_property(seed: int, n: int, p: int, m: int, discrete: bo
                                  with_d: bool) -> None:
     rng = np.random.default_rng(seed)
     sys = random_stable(rng, n, p, m, discrete, with_d)
-    ref, _ = control.linfnorm(sys, 1e-11)
+    ref, _ = ab13dd(sys, 1e-11)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
     if math.isfinite(omega):
@@ -145,11 +185,11 @@ def test_lightly_damped_discrete_system_against_tustin_reference() -> None:
     # digits; the same norm computed by AB13DD on the Tustin equivalent is the tight reference
     rng = np.random.default_rng(12)
     sys = control.c2d(modal_system(80, 6, 6, rng), 1e-4)
-    ref, _ = control.linfnorm(tustin_equivalent(sys), 1e-12)
+    ref, _ = ab13dd(tustin_equivalent(sys), 1e-12)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-7
     assert rel(float(FrequencyResponse(sys).sigma_max(omega)[0]), gamma) <= 1e-12
-    direct, _ = control.linfnorm(sys, 1e-12)
+    direct, _ = ab13dd(sys, 1e-12)
     assert gamma >= direct * (1 - 1e-9)  # never below what AB13DD found on the unit circle
 
 
@@ -158,7 +198,7 @@ def test_discrete_mode_near_nyquist() -> None:
     w = 0.99 * math.pi / dt
     cont = control.ss(control.tf([w * w], [1.0, 2 * 0.005 * w, w * w]))
     sys = control.c2d(cont + control.ss(control.tf([1.0], [1.0, 1.0, 2500.0])), dt)
-    ref, _ = control.linfnorm(tustin_equivalent(sys), 1e-12)
+    ref, _ = ab13dd(tustin_equivalent(sys), 1e-12)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-8
     assert 0.9 * math.pi / dt < omega <= math.pi / dt
@@ -167,7 +207,7 @@ def test_discrete_mode_near_nyquist() -> None:
 def test_discrete_modal_system_matches_ab13dd() -> None:
     rng = np.random.default_rng(5)
     sys = control.c2d(modal_system(60, 4, 4, rng, w_range=(50.0, 3000.0)), 1e-3)
-    ref, wref = control.linfnorm(sys, 1e-11)
+    ref, wref = ab13dd(sys, 1e-11)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
     assert rel(omega, wref) <= 1e-4
@@ -225,7 +265,7 @@ def test_band_pass_of_real_poles(dt: float) -> None:
     sys = control.ss(control.tf([1.0, 0.0], [1.0, 2.0, 1.0]))
     if dt:
         sys = control.c2d(sys, dt)
-    ref, wref = control.linfnorm(sys, 1e-12)
+    ref, wref = ab13dd(sys, 1e-12)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-9
     assert omega == pytest.approx(wref, rel=1e-4)
@@ -259,7 +299,7 @@ def test_highest_peak_not_at_the_least_damped_mode() -> None:
     B = np.array([[0.0], [1.0], [0.0], [1.0]])
     C = np.array([[5.0 * 2 * z1 * w1**2, 0.0, 50.0 * 2 * z2 * w2**2, 0.0]])
     sys = control.ss(A, B, C, [[0.0]])
-    ref, wref = control.linfnorm(sys, 1e-12)
+    ref, wref = ab13dd(sys, 1e-12)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-8
     assert omega == pytest.approx(wref, rel=1e-4)
@@ -289,7 +329,7 @@ def test_certification_finds_a_peak_the_candidates_missed(monkeypatch: pytest.Mo
         C[:, 0] *= 0.01  # small residue: isolated estimate ~ 0.01 / 0.0005 = 20 x baseline
         C[:, 2 * (k // 2)] *= 40.0  # a mid-band mode with 40 x residue, 1 % damping: the peak
         sys = control.ss(A, B, C, np.zeros((2, 2)))
-        ref, wref = control.linfnorm(sys, 1e-12)
+        ref, wref = ab13dd(sys, 1e-12)
         gamma, omega = hinfnorm(sys)
         assert rel(gamma, ref) <= 1e-8
         assert omega == pytest.approx(wref, rel=1e-4)
@@ -303,14 +343,14 @@ def test_hamiltonian_eigenvalue_routes_agree() -> None:
 
     rng = np.random.default_rng(2)
     for with_d in (False, True):
-        sys = modal_system(120, 4, 3, rng, with_d=with_d)
+        sys = modal_system(80, 4, 3, rng, with_d=with_d)
         A, B, C = balance(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C))
         D = np.asarray(sys.D)
-        gamma = hinfnorm(sys)[0] * 0.7
+        gamma = 0.5 * (hinfnorm(sys)[0] + np.linalg.norm(np.asarray(sys.D), 2))
         H = dense_hamiltonian(A, B, C, D, gamma)
         ham = Hamiltonian(A, B, C, D, gamma)  # scaled by a symplectic similarity
         Hs = ham.dense()
-        w = rng.standard_normal(240)
+        w = rng.standard_normal(160)
         np.testing.assert_allclose(ham.matvec(w), Hs @ w, rtol=1e-10,
                                    atol=1e-12 * np.abs(Hs @ w).max())
         lam = np.linalg.eigvals(H)

@@ -95,10 +95,11 @@ def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
 
 def _block_diagonal_eig(
     A: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]] | None:
     """Eigenvalues and eigenvectors of a real block-diagonal ``A`` with 1 x 1 and 2 x 2 blocks
-    (the real modal form), block by block in closed form: ``(poles, V, V^-1)``, or None when
-    ``A`` is not of that form or a block is (nearly) defective."""
+    (the real modal form), block by block in closed form: ``(poles, V, V^-1, blocks)`` with
+    ``blocks`` the 2 x 2 pieces for :func:`_block_products`, or None when ``A`` is not of that
+    form or a block is (nearly) defective."""
     n = A.shape[0]
     if n < 2 or np.triu(A, 2).any() or np.tril(A, -2).any():
         return None
@@ -130,7 +131,22 @@ def _block_diagonal_eig(
     V[i, i], V[j, i], V[i, j], V[j, j] = v11, v21, v12, v22
     Vinv = np.eye(n, dtype=complex)
     Vinv[i, i], Vinv[i, j], Vinv[j, i], Vinv[j, j] = v22 / det, -v12 / det, -v21 / det, v11 / det
-    return poles, V, Vinv
+    return poles, V, Vinv, (i, j, v11, v21, v12, v22, det)
+
+
+def _block_products(
+    B: np.ndarray, C: np.ndarray, blocks: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``C V`` and ``V^-1 B`` for the block-diagonal eigenvector matrix of
+    :func:`_block_diagonal_eig`, in ``O(n (p + m))``."""
+    i, j, v11, v21, v12, v22, det = blocks
+    Ct = C.astype(complex)
+    Ct[:, i] = C[:, i] * v11 + C[:, j] * v21
+    Ct[:, j] = C[:, i] * v12 + C[:, j] * v22
+    Bt = B.astype(complex)
+    Bt[i] = (v22 / det)[:, None] * B[i] - (v12 / det)[:, None] * B[j]
+    Bt[j] = (v11 / det)[:, None] * B[j] - (v21 / det)[:, None] * B[i]
+    return Ct, Bt
 
 
 class FrequencyResponse:
@@ -197,7 +213,7 @@ class FrequencyResponse:
         blocks = _block_diagonal_eig(A) if n >= _LARGE_STATES else None
         self.real_modal = blocks is not None
         if blocks is not None:
-            poles, V, Vinv = blocks
+            poles, V, Vinv, pairs = blocks
             cond = 1.0
         elif n < _LARGE_STATES:
             poles, V = np.linalg.eig(A)
@@ -218,7 +234,10 @@ class FrequencyResponse:
             except (np.linalg.LinAlgError, ValueError):
                 cond = math.inf
         self.poles = poles
-        if cond <= _MODAL_COND_MAX:
+        if blocks is not None:
+            self._ct, self._bt = _block_products(B, C, pairs)
+            self._right, self._vinv = V, Vinv
+        elif cond <= _MODAL_COND_MAX:
             self._ct = C @ V
             if Vinv is None:
                 self._bt = scipy.linalg.lu_solve(self._vlu, B.astype(complex), check_finite=False)
