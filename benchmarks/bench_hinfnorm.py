@@ -7,21 +7,27 @@ is always attained at its peak frequency, so a positive difference means AB13DD 
 discrete systems the difference to AB13DD on the Tustin equivalent is printed too). The systems
 are lightly damped structures in real modal form (damping 0.1-2 %, modes between 50 and 5000
 rad/s, 25 inputs and 25 outputs with comparable resonance heights, as for the plate), their
-discretisation at 10 kHz, and small random systems of the size of COMPleib closed loops. Pin the
-BLAS to one thread (``OPENBLAS_NUM_THREADS=1``) for figures comparable with NOTES.md.
+discretisation at 10 kHz, and small random systems of the size of COMPleib closed loops. The BLAS
+runs on one thread unless ``OPENBLAS_NUM_THREADS`` is set.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
-import control
-import numpy as np
-import scipy.linalg
+# one BLAS thread unless the caller says otherwise (NOTES.md's AB13DD figures are single-threaded,
+# and threaded small BLAS calls are erratic on a busy machine); must precede importing numpy
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from labrig.synthesis.hinfnorm import hinfnorm
+import control  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
+
+from labrig.synthesis.hinfnorm import hinfnorm  # noqa: E402
 
 
 def modal_system(n_states: int, n_io: int, rng: np.random.Generator) -> control.StateSpace:
