@@ -400,6 +400,26 @@ def test_level_crossings_are_singular_values() -> None:
         assert np.min(np.abs(nu - w)) <= 2 * (grid[1] - grid[0])
 
 
+def test_dense_and_squared_routes_flag_the_same_crossings() -> None:
+    from labrig.synthesis._hamiltonian import balance, imaginary_axis_frequencies
+
+    rng = np.random.default_rng(41)
+    sys = modal_system(60, 3, 3, rng, with_d=True)
+    gamma = hinfnorm(sys)[0]
+    A, B, C = balance(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C))
+    D = np.asarray(sys.D)
+    min_pole = float(np.abs(np.linalg.eigvals(A)).min())
+    d_norm = float(np.linalg.norm(D, 2))
+    for level in (d_norm + 0.3 * (gamma - d_norm), d_norm + 0.8 * (gamma - d_norm)):
+        dense = imaginary_axis_frequencies(A, B, C, D, level, min_pole, method="dense")
+        squared = imaginary_axis_frequencies(A, B, C, D, level, min_pole, method="squared")
+        assert dense.size >= 2
+        assert dense.size == squared.size
+        np.testing.assert_allclose(squared, dense, rtol=1e-9)
+    with pytest.raises(ValueError, match="method"):
+        imaginary_axis_frequencies(A, B, C, D, gamma, min_pole, method="qz")
+
+
 def test_bad_arguments() -> None:
     with pytest.raises(TypeError, match="sys"):
         hinfnorm(np.eye(2))  # type: ignore[arg-type]

@@ -387,6 +387,8 @@ def imaginary_axis_frequencies(
     enough); ``rtol`` the relative distance to the axis below which an eigenvalue is flagged;
     ``method`` ``"dense"``, ``"squared"`` or ``"auto"``.
     """
+    if method not in ("auto", "dense", "squared"):
+        raise ValueError(f"method must be 'auto', 'dense' or 'squared', got {method!r}")
     n = A.shape[0]
     if method == "dense" or (method == "auto" and n < ARNOLDI_MIN_STATES):
         lam = np.linalg.eigvals(dense_hamiltonian(A, B, C, D, gamma))

@@ -5,16 +5,18 @@ H-infinity norm of a transfer function matrix") and Boyd & Balakrishnan (1990, "
 for the singular values of a transfer matrix and a quadratically convergent algorithm for computing
 its L-infinity norm"), organised for lightly damped systems:
 
-1. every pole's frequency (``|Im p|`` in continuous time, ``|arg z|`` in discrete time), zero,
-   the Nyquist frequency or infinity, and the caller's warm-start frequencies are candidates;
-   ``sigma_max`` is evaluated at all of them at once from a modal (or Schur) factorisation of ``A``
-   computed once;
+1. every pole's frequency (``|Im p|`` in continuous time, ``|arg z|`` in discrete time; also
+   ``|p|`` for well damped poles), zero, the Nyquist frequency or infinity, and the caller's
+   warm-start frequencies are candidates; ``G`` is evaluated at all of them at once from a modal
+   (closed form for a real modal ``A``) or Schur factorisation of ``A`` computed once, and only the
+   candidates whose ``||G||_F`` reaches 90 % of the best lower bound get an SVD;
 2. the best candidates are refined by a safeguarded Newton iteration on ``d sigma_max / d w = 0``
    (the derivative from the top singular vectors, the curvature from secants);
 3. one eigenvalue solve of the Hamiltonian at the level ``gamma (1 + tol)`` certifies that no
-   frequency exceeds it; if it finds imaginary-axis eigenvalues, ``sigma_max`` is evaluated (and
-   refined) at the midpoints of the intervals they delimit, as in Bruinsma-Steinbuch, and the test
-   is repeated at the new level.
+   frequency exceeds it (dense for small n, Van Loan's squared Hamiltonian by an isotropic Arnoldi
+   process for large n: :mod:`labrig.synthesis._hamiltonian`); if it finds eigenvalues on or near
+   the imaginary axis, ``sigma_max`` is evaluated (and refined) there and at the midpoints of the
+   intervals they delimit, as in Bruinsma-Steinbuch, and the test is repeated at the new level.
 
 Discrete systems are tested on their bilinear transform ``z = (1 + s) / (1 - s)``, which preserves
 the H-infinity norm and maps ``s = j v`` to ``theta = 2 arctan(v)``; their values are evaluated on
@@ -23,7 +25,12 @@ the unit circle directly.
 Frequency convention (the same as :func:`control.linfnorm`): ``omega`` in rad/s; for a discrete
 system with sampling period ``dt`` the point on the unit circle is ``z = exp(j omega dt)``, so
 ``0 <= omega <= pi / dt``. A peak at infinite frequency (continuous, ``sigma_max(D)`` is the
-supremum) is reported as ``math.inf``.
+supremum) is reported as ``math.inf``. Unlike :func:`control.linfnorm` (the L-infinity norm), an
+unstable system has an infinite norm here.
+
+The gradient of the norm at a simple peak: ``d gamma = Re(u^H dG v)`` with the top singular vectors
+``u, v`` of :func:`peak_singular_vectors` (:func:`sigma_max_derivative`), or directly with respect
+to the entries of ``A, B, C, D`` (:func:`sigma_max_gradient`).
 
 Example::
 
