@@ -9,7 +9,7 @@ regression and by PEM in O(n_samples * n_states) per signal, with no Python loop
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 
 class ModalFilter:
@@ -179,8 +179,8 @@ def regress_bdx0(A, C, u: np.ndarray, y: np.ndarray, *, feedthrough: bool = True
     if estimate_x0:
         blocks.append(mf.initial_responses(n))
     phi = np.concatenate(blocks, axis=2)
-    theta = np.linalg.lstsq(phi.transpose(1, 0, 2).reshape(n * ny, -1), y.reshape(-1),
-                            rcond=None)[0]
+    theta = linalg.lstsq(phi.transpose(1, 0, 2).reshape(n * ny, -1), y.reshape(-1),
+                         lapack_driver="gelsy", check_finite=False)[0]
     B = theta[: nx * nu].reshape(nu, nx).T
     pos = nx * nu
     D = np.zeros((ny, nu))

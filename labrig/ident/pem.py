@@ -332,23 +332,27 @@ def initial_estimate(
     feedthrough: bool = True,
     estimate_x0: bool = True,
     decimations: tuple[int, ...] = (1, 2, 4, 8),
+    ranking_samples: int = 20_000,
 ) -> SubspaceResult:
     """The subspace estimate (:func:`n4sid`) with the smallest simulation error on ``data`` among
     the ``decimations`` tried (those leaving enough samples for the horizon).
 
     Trying several decimations guards against the loss of slow modes at high sample rates (see
-    :func:`n4sid`); the candidates are ranked at the full rate, after ``B``, ``D`` and ``x0`` are
-    refitted there, so the choice is made on the criterion PEM then minimises.
+    :func:`n4sid`); the candidates are ranked at the full rate by their simulation error on the
+    first ``ranking_samples`` samples (``B``, ``D``, ``x0`` refitted there), the criterion PEM
+    then minimises; the winner's ``B``, ``D``, ``x0`` and ``K`` are then fitted on all the data.
 
     Example:
         >>> init = initial_estimate(est, 14)  # doctest: +SKIP
     """
-    best, best_cost = None, np.inf
+    rank_data = data[: min(data.n_samples, ranking_samples)]
+    best_q, best_cost = None, np.inf
     errors = []
     for q in decimations:
         try:
             cand = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
-                         estimate_x0=estimate_x0, decimation=q, innovations=False)
+                         estimate_x0=estimate_x0, decimation=q, innovations=False,
+                         fit_samples=rank_data.n_samples)
         except ValueError as exc:
             errors.append(f"decimation {q}: {exc}")
             continue
@@ -356,17 +360,16 @@ def initial_estimate(
         if not np.all(np.isfinite(A)) or np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
             continue
         try:
-            y_hat = simulate(A, B, C, D, data.u, cand.x0)
+            y_hat = simulate(A, B, C, D, rank_data.u, cand.x0)
         except np.linalg.LinAlgError:
             continue
-        cost = float(np.sum(((data.y - y_hat) / _scales(data.y)) ** 2))
+        cost = float(np.sum(((rank_data.y - y_hat) / _scales(rank_data.y)) ** 2))
         if np.isfinite(cost) and cost < best_cost:
-            best, best_cost = cand, cost
-    if best is None:
-        if errors:
-            raise ValueError("no subspace estimate could be made: " + "; ".join(errors))
-        best = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
-                     estimate_x0=estimate_x0, innovations=False)
+            best_q, best_cost = q, cost
+    if best_q is None and errors:
+        raise ValueError("no subspace estimate could be made: " + "; ".join(errors))
+    best = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
+                 estimate_x0=estimate_x0, decimation=best_q or 1, innovations=False)
     return add_innovations_gain(best, data)
 
 

@@ -81,6 +81,7 @@ def n4sid(
     max_order: int = 30,
     stable: bool = True,
     innovations: bool = True,
+    fit_samples: int | None = None,
 ) -> SubspaceResult:
     """Subspace estimate of ``x+ = A x + B u + K e, y = C x + D u + e`` from ``data``.
 
@@ -112,6 +113,8 @@ def n4sid(
         max_order: largest order considered when ``nx`` is ``None``.
         stable: reflect poles outside the unit circle to ``1 / conj(z)`` (same frequency).
         innovations: estimate ``K`` (else ``K = 0``; see :func:`add_innovations_gain`).
+        fit_samples: fit ``B``, ``D``, ``x0`` on the first ``fit_samples`` samples only (all by
+            default); ``A`` and ``C`` always use all of them.
 
     Returns:
         A :class:`SubspaceResult`; ``result.singular_values`` shows the order.
@@ -152,7 +155,8 @@ def n4sid(
         A, C, s, nx = _observability(u, y, p, f, nx, weighting, max_order)
     if stable:
         A = _reflect_unstable(A)
-    B, D, x0 = regress_bdx0(A, C, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
+    m = data.n_samples if fit_samples is None else max(1, min(int(fit_samples), data.n_samples))
+    B, D, x0 = regress_bdx0(A, C, u[:m], y[:m], feedthrough=feedthrough, estimate_x0=estimate_x0)
     sys = control.ss(A, B / su[None, :], C * sy[:, None], D * sy[:, None] / su[None, :], data.dt,
                      inputs=list(data.input_names), outputs=list(data.output_names))
     result = SubspaceResult(sys, np.zeros((nx, ny)), x0, s, int(nx), (p, f), weighting)

@@ -67,12 +67,14 @@ def _run(A, B, C, D, K, data: IdData, x0):
     mf = ModalFilter(F, C)
     if mf.spectral_radius >= 1.0 and K is not None:
         raise ValueError("the predictor A - K C is unstable; one-step prediction is not defined")
-    zero = mf.states(forcing, np.zeros(nx)) @ C.T + u @ D.T
+    with np.errstate(over="ignore", invalid="ignore"):
+        zero = mf.states(forcing, np.zeros(nx)) @ C.T + u @ D.T
     if isinstance(x0, str):
-        if x0 == "zero":
-            return zero, np.zeros(nx)
-        if x0 != "estimate":
+        if x0 not in ("zero", "estimate"):
             raise ValueError(f"x0 must be 'estimate', 'zero' or an array, got {x0!r}")
+        if x0 == "zero" or not np.all(np.isfinite(zero)):
+            # an unstable model whose simulation overflows keeps x0 = 0 (its fit is -inf)
+            return zero, np.zeros(nx)
         free = mf.initial_responses(data.n_samples)  # (ny, N, nx)
         regressor = free.transpose(1, 0, 2).reshape(-1, nx)
         scale = 1.0 / np.where(y.std(axis=0) > 0, y.std(axis=0), 1.0)
@@ -110,13 +112,17 @@ class CompareResult:
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
     """(ny,) normalised root-mean-square fit ``100 (1 - ||y - yhat|| / ||y - mean(y)||)``.
 
+    A prediction that overflowed (an unstable model) has fit ``-inf``.
+
     Example:
         >>> fit_percent(np.array([[0.0], [2.0]]), np.array([[0.5], [1.5]])).round(3).tolist()
         [50.0]
     """
     y = np.asarray(y, dtype=float).reshape(len(y), -1)
     y_hat = np.asarray(y_hat, dtype=float).reshape(len(y_hat), -1)
-    num = np.linalg.norm(y - y_hat, axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        num = np.linalg.norm(y - y_hat, axis=0)
+    num = np.where(np.isfinite(num), num, np.inf)
     den = np.linalg.norm(y - y.mean(axis=0), axis=0)
     return 100.0 * (1.0 - num / np.where(den > 0, den, np.nan))
 
