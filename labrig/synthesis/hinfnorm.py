@@ -713,7 +713,9 @@ def _hinfnorm(
             Ah, Bh, Ch
         )
     for _ in range(100):
-        level = max(best_f, d_norm) * (1.0 + tol)
+        # the Hamiltonian needs level > sigma_max of its D: continuous D, or G(-1) of the bilinear
+        # transform, a candidate (the Nyquist frequency) of discrete systems
+        level = (best_f if dt else max(best_f, d_norm)) * (1.0 + tol)
         if level <= 0.0:
             break
         nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level, min_pole)
