@@ -71,10 +71,13 @@ class Converter:
         code = values_v * self.inv_lsb
         code += self.offset
         np.rint(code, out=code)
-        over = (code.min(axis=0) < 0.0) | (code.max(axis=0) > self.max_code)
-        if over.any():
+        # Whole-array extremes first: a reduction along axis 0 of a narrow array is slow in numpy.
+        if code.size and (code.min() < 0.0 or code.max() > self.max_code):
+            over = np.any((code < 0.0) | (code > self.max_code), axis=0)
             np.maximum(code, 0.0, out=code)
             np.minimum(code, self.max_code, out=code)
+        else:
+            over = np.zeros(code.shape[1], dtype=bool)
         code *= self.lsb_v
         code += self.low
         return code, over
@@ -400,7 +403,7 @@ class SimAnalogInput(AnalogInput):
         if self._single_point:
             raise DriverError("read_into() in SINGLE_POINT mode; use read_sample()")
         y = self._daq._tick_block(buffer.shape[0])
-        volts, over = self._adc.convert(y[:, self._index])
+        volts, over = self._adc.convert(y if self._identity else y[:, self._index])
         self._over |= over
         buffer[:] = volts
         return buffer.shape[0]
@@ -460,8 +463,11 @@ class SimAnalogOutput(AnalogOutput):
         block = np.asarray(block, dtype=float).reshape(-1, len(self.channels))
         volts, over = self._dac.convert(block)
         self.clipped_samples += int(np.count_nonzero(over))
-        full = np.zeros((block.shape[0], len(self._last)))
-        full[:, self._index] = volts
+        if self._identity:
+            full = volts
+        else:
+            full = np.zeros((block.shape[0], len(self._last)))
+            full[:, self._index] = volts
         self._queue.append(full)
         return block.shape[0]
 
