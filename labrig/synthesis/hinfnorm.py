@@ -567,7 +567,7 @@ class _Peak:
                 step = np.minimum(np.maximum(-g / curv, -step_max), step_max)
                 wn = np.minimum(np.maximum(w + step, 0.0), self.wmax)
                 dw = wn - w
-                if not np.any(np.abs(dw) > self.step_tol * np.sqrt(f / -curv)):
+                if not (np.abs(dw) > self.step_tol * np.sqrt(f / -curv)).any():
                     break
                 fn, gn = self.values_and_slopes(wn)
                 ok = fn >= f
