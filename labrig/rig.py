@@ -292,8 +292,10 @@ class Rig:
         returns the clamped copy and the number of clamped values per actuator."""
         commands_v = np.asarray(commands_v, dtype=float)
         out = np.clip(commands_v, self.limits_v[:, 0], self.limits_v[:, 1])
-        counts = np.count_nonzero(out != commands_v, axis=0) if out.ndim == 2 else \
-            (out != commands_v).astype(int)
+        if np.array_equal(out, commands_v):  # the usual case, and much cheaper than counting
+            return out, np.zeros(len(self.actuators), dtype=int)
+        changed = out != commands_v
+        counts = np.count_nonzero(changed, axis=0) if out.ndim == 2 else changed.astype(int)
         return out, np.atleast_1d(counts)
 
     def report_clamps(self, counts: np.ndarray, t: float | None = None) -> None:
