@@ -36,7 +36,7 @@ import scipy.linalg
 import scipy.linalg.cython_lapack
 
 #: Below this state dimension the dense 2n x 2n eigenvalue solve is faster than the Arnoldi process.
-ARNOLDI_MIN_STATES = 40
+ARNOLDI_MIN_STATES = 32
 #: Up to this state dimension the Arnoldi process multiplies by an explicitly formed ``H^2``.
 DENSE_SQUARE_MAX_STATES = 160
 #: The squared route is used only while ``||H|| / min |eig(A)|`` stays below this spread.
