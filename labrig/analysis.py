@@ -200,3 +200,117 @@ def frequency_shifts(
         f = float(new[np.argmin(np.abs(new - m.frequency_hz))])
         out.append((m.frequency_hz, f, 100.0 * (f - m.frequency_hz) / m.frequency_hz))
     return out
+
+
+def rms(
+    signal: np.ndarray,
+    sample_rate_hz: float | None = None,
+    t_start_s: float | None = None,
+    t_stop_s: float | None = None,
+) -> float:
+    """Root mean square of a 1-D ``signal`` (samples,), over ``[t_start_s, t_stop_s)`` (seconds
+    from the first sample, which needs ``sample_rate_hz``) or the whole record. The mean is not
+    removed: after an impulse the vibration's own mean belongs to it.
+
+    Example:
+        >>> round(rms(np.array([3.0, -3.0, 3.0, -3.0])), 6)
+        3.0
+    """
+    x = np.asarray(signal, dtype=float)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"signal must be a non-empty 1-D array (samples,), got shape {x.shape}")
+    if t_start_s is None and t_stop_s is None:
+        return float(np.sqrt(np.mean(x**2)))
+    if sample_rate_hz is None or not sample_rate_hz > 0:
+        raise ValueError("sample_rate_hz (positive) is needed to select a time window")
+    i0 = 0 if t_start_s is None else int(round(t_start_s * sample_rate_hz))
+    i1 = x.size if t_stop_s is None else int(round(t_stop_s * sample_rate_hz))
+    if not 0 <= i0 < i1 <= x.size:
+        raise ValueError(f"the window [{t_start_s}, {t_stop_s}) s lies outside the record of "
+                         f"{x.size / sample_rate_hz:.6g} s")
+    return float(np.sqrt(np.mean(x[i0:i1] ** 2)))
+
+
+def match_modes(reference: list[Mode], modified: list[Mode]) -> list[tuple[Mode, Mode]]:
+    """Pair each reference mode with a distinct mode of ``modified`` (for instance open-loop and
+    closed-loop modes), minimising the total ``|log(f_new / f_ref)|`` over all pairs: an
+    assignment problem solved by the Hungarian method (Kuhn 1955, "The Hungarian method for the
+    assignment problem"; ``scipy.optimize.linear_sum_assignment``). Unlike nearest-frequency
+    matching, two reference modes never claim the same modified mode. ``modified`` needs at least
+    as many modes as ``reference``.
+
+    Example:
+        >>> ref = [Mode(10.0, 0.01), Mode(11.0, 0.01)]
+        >>> new = [Mode(10.8, 0.05), Mode(10.4, 0.04), Mode(50.0, 0.1)]
+        >>> [(a.frequency_hz, b.frequency_hz) for a, b in match_modes(ref, new)]
+        [(10.0, 10.4), (11.0, 10.8)]
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    if len(modified) < len(reference):
+        raise ValueError(f"modified has {len(modified)} modes, fewer than the {len(reference)} "
+                         "reference modes to match")
+    if not reference:
+        return []
+    f_ref = np.array([m.frequency_hz for m in reference])
+    f_new = np.array([m.frequency_hz for m in modified])
+    if np.any(f_ref <= 0) or np.any(f_new <= 0):
+        raise ValueError("mode frequencies must be positive")
+    cost = np.abs(np.log(f_new[None, :] / f_ref[:, None]))
+    rows, cols = linear_sum_assignment(cost)
+    return [(reference[i], modified[j]) for i, j in zip(rows, cols, strict=True)]
+
+
+def closed_loop(
+    plant: control.StateSpace, controller: control.StateSpace
+) -> control.StateSpace:
+    """The loop ``u = K y`` closed by name: ``controller`` reads some outputs of ``plant`` (its
+    input labels) and drives some of its inputs (its output labels), with positive feedback as
+    ``hinfstruct`` returns laws (``K`` holds the minus sign of ``u = -k(s) y``).
+
+    The result keeps every plant input as an exogenous input added to the controller's command
+    (a disturbance or an open-loop excitation on a patch) and has the plant's outputs followed by
+    the commands ``u_<actuator>`` (volts at the patches). Plant and controller must share ``dt``.
+
+    Example:
+        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["act1"],
+        ...                outputs=["sensor"])
+        >>> K = control.ss([], [], [], [[-2.0]], inputs=["sensor"], outputs=["act1"])
+        >>> T = closed_loop(G, K)
+        >>> T.output_labels, float(T.A[0, 0])
+        (['sensor', 'u_act1'], -3.0)
+    """
+    if not isinstance(plant, control.StateSpace) or not isinstance(controller,
+                                                                  control.StateSpace):
+        raise TypeError("plant and controller must be control.StateSpace models")
+    if (plant.dt or 0) != (controller.dt or 0):
+        raise ValueError(f"plant (dt={plant.dt}) and controller (dt={controller.dt}) must have "
+                         "the same sampling period")
+    iy = [_index(plant.output_labels, n, "output") for n in controller.input_labels]
+    iu = [_index(plant.input_labels, n, "input") for n in controller.output_labels]
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (plant.A, plant.B, plant.C, plant.D))
+    m = B.shape[1]
+    nk = controller.nstates
+    Ak = np.asarray(controller.A, dtype=float).reshape(nk, nk)
+    Bk = np.asarray(controller.B, dtype=float).reshape(nk, len(iy))
+    Ck = np.asarray(controller.C, dtype=float).reshape(len(iu), nk)
+    Dk = np.asarray(controller.D, dtype=float).reshape(len(iu), len(iy))
+    Su = np.zeros((m, len(iu)))
+    Su[iu, np.arange(len(iu))] = 1.0
+    Cy, Dy = C[iy], D[iy]
+    # u_K = Ck xk + Dk (Cy x + Dy (w + Su u_K))  =>  (I - Dk Dy Su) u_K = Ck xk + Dk Cy x + Dk Dy w
+    L = np.eye(len(iu)) - Dk @ Dy @ Su
+    if np.linalg.cond(L) > 1e12:
+        raise ValueError("the loop is not well posed: I - Dk D22 is singular")
+    Li = np.linalg.inv(L)
+    Ux = Li @ Dk @ Cy
+    Uk = Li @ Ck
+    Uw = Li @ Dk @ Dy
+    Acl = np.block([[A + B @ Su @ Ux, B @ Su @ Uk],
+                    [Bk @ (Cy + Dy @ Su @ Ux), Ak + Bk @ Dy @ Su @ Uk]])
+    Bcl = np.vstack([B + B @ Su @ Uw, Bk @ (Dy + Dy @ Su @ Uw)])
+    Ccl = np.vstack([np.hstack([C + D @ Su @ Ux, D @ Su @ Uk]), np.hstack([Ux, Uk])])
+    Dcl = np.vstack([D + D @ Su @ Uw, Uw])
+    outputs = list(plant.output_labels) + [f"u_{plant.input_labels[i]}" for i in iu]
+    return control.ss(Acl, Bcl, Ccl, Dcl, plant.dt, inputs=list(plant.input_labels),
+                      outputs=outputs)
