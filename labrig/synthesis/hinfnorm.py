@@ -102,11 +102,11 @@ def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
 
 def _block_diagonal_eig(
     A: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]] | None:
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]] | None:
     """Eigenvalues and eigenvectors of a real block-diagonal ``A`` with 1 x 1 and 2 x 2 blocks
-    (the real modal form), block by block in closed form: ``(poles, V, V^-1, blocks)`` with
-    ``blocks`` the 2 x 2 pieces for :func:`_block_products`, or None when ``A`` is not of that
-    form or a block is (nearly) defective."""
+    (the real modal form), block by block in closed form: ``(poles, blocks)`` with ``blocks`` the
+    2 x 2 eigenvector pieces (for :func:`_block_products` and :func:`_block_matrices`), or None
+    when ``A`` is not of that form or a block is (nearly) defective."""
     n = A.shape[0]
     if n < 2 or np.triu(A, 2).any() or np.tril(A, -2).any():
         return None
@@ -134,11 +134,17 @@ def _block_diagonal_eig(
         return None
     poles = np.diag(A).astype(complex)
     poles[i], poles[j] = l1, l2
+    return poles, (i, j, v11, v21, v12, v22, det)
+
+
+def _block_matrices(n: int, blocks: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Dense eigenvector matrix ``V`` (n, n) and its inverse from :func:`_block_diagonal_eig`."""
+    i, j, v11, v21, v12, v22, det = blocks
     V = np.eye(n, dtype=complex)
     V[i, i], V[j, i], V[i, j], V[j, j] = v11, v21, v12, v22
     Vinv = np.eye(n, dtype=complex)
     Vinv[i, i], Vinv[i, j], Vinv[j, i], Vinv[j, j] = v22 / det, -v12 / det, -v21 / det, v11 / det
-    return poles, V, Vinv, (i, j, v11, v21, v12, v22, det)
+    return V, Vinv
 
 
 def _block_products(
@@ -211,6 +217,8 @@ class FrequencyResponse:
         self.modal = True
         self.real_modal = False
         self._vlu = None
+        self._right: np.ndarray | None = None
+        self._vinv: np.ndarray | None = None
         if n == 0:
             self.poles = np.zeros(0, dtype=complex)
             self._ct = np.zeros((D.shape[0], 0), dtype=complex)
@@ -220,7 +228,8 @@ class FrequencyResponse:
         blocks = _block_diagonal_eig(A) if n >= _LARGE_STATES else None
         self.real_modal = blocks is not None
         if blocks is not None:
-            poles, V, Vinv, pairs = blocks
+            poles, pairs = blocks
+            V = Vinv = None
             cond = 1.0
         elif n < _LARGE_STATES:
             poles, V = np.linalg.eig(A)
@@ -243,7 +252,7 @@ class FrequencyResponse:
         self.poles = poles
         if blocks is not None:
             self._ct, self._bt = _block_products(B, C, pairs)
-            self._right, self._vinv = V, Vinv
+            self._pairs = pairs
         elif cond <= _MODAL_COND_MAX:
             self._ct = C @ V
             if Vinv is None:
@@ -353,6 +362,8 @@ class FrequencyResponse:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``x = (sI - A)^-1 B v`` and ``y = (sI - A)^-H C^H u`` at finite ``omega``, (n,) each."""
         s = complex(self.points(omega))
+        if self._right is None:
+            self._right, self._vinv = _block_matrices(self.poles.size, self._pairs)
         if self.modal:
             d = 1.0 / (s - self.poles)
             x = self._right @ (d * (self._bt @ v))
