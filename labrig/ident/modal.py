@@ -28,7 +28,8 @@ class Mode:
 def modal_table(sys: control.StateSpace) -> list[Mode]:
     """Modes of ``sys`` (continuous, or discrete mapped by ``s = log(z) / dt``), by frequency.
 
-    One entry per complex-conjugate pair and per real pole.
+    One entry per complex-conjugate pair and per real pole; discrete poles at ``z = 0`` (pure
+    delays) are left out, and a negative real discrete pole appears at the Nyquist frequency.
 
     Example:
         >>> sys = modal_statespace([10.0], [0.01], [[1.0]], [[1.0]])
@@ -39,6 +40,7 @@ def modal_table(sys: control.StateSpace) -> list[Mode]:
     A = np.asarray(sys.A)
     poles = np.linalg.eigvals(A) if A.size else np.array([])
     if sys.isdtime(strict=True):
+        poles = poles[np.abs(poles) > 0]  # z = 0 is a pure delay, without a continuous mode
         poles = np.log(poles.astype(complex)) / sys.dt
     modes = []
     for p in poles:

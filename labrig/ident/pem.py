@@ -43,6 +43,11 @@ from labrig.ident.subspace import (
 __all__ = ["PemResult", "initial_estimate", "pem"]
 
 
+# Modal parameters are logarithms; above this (|z| < exp(-40), angle 40 rad) a pole is pinned:
+# it is a pure delay for any practical purpose, and exp() must not overflow.
+_MAX_LOG = np.log(40.0)
+
+
 @dataclass
 class PemResult:
     """Result of :func:`pem`.
@@ -125,17 +130,21 @@ def _modal_matrices(theta_modal: np.ndarray, st: _Structure):
     for (start, size), sign in zip(st.blocks, st.signs, strict=True):
         sl = slice(start, start + size)
         if size == 2:
-            theta, decay = np.exp(theta_modal[pos]), np.exp(theta_modal[pos + 1])
+            theta = np.exp(min(theta_modal[pos], _MAX_LOG))
+            decay = np.exp(min(theta_modal[pos + 1], _MAX_LOG))
             mu = np.exp(-decay - 1j * theta)
             A[sl, sl] = _pair_block(mu)
-            derivs.append((sl, _pair_block(mu * (-1j * theta))))
-            derivs.append((sl, _pair_block(mu * (-decay))))
+            derivs.append((sl, _pair_block(mu * (-1j * theta))
+                           if theta_modal[pos] < _MAX_LOG else np.zeros((2, 2))))
+            derivs.append((sl, _pair_block(mu * (-decay))
+                           if theta_modal[pos + 1] < _MAX_LOG else np.zeros((2, 2))))
             pos += 2
         else:
-            decay = np.exp(theta_modal[pos])
+            decay = np.exp(min(theta_modal[pos], _MAX_LOG))
             lam = sign * np.exp(-decay)
             A[sl, sl] = lam
-            derivs.append((sl, np.array([[lam * (-decay)]])))
+            derivs.append((sl, np.array([[lam * (-decay) if theta_modal[pos] < _MAX_LOG
+                                          else 0.0]])))
             pos += 1
     return A, derivs
 

@@ -354,7 +354,7 @@ def frequency_response(sys: control.StateSpace, frequencies_hz: np.ndarray) -> n
 
 
 def frequency_check(model, data: IdData, *, nperseg: int | None = None,
-                    window: str = "hann") -> FrequencyCheck:
+                    noverlap: int | None = None, window: str = "hann") -> FrequencyCheck:
     """The model's frequency response against the Welch H1 estimate from the same ``data``.
 
     Args:
@@ -362,6 +362,9 @@ def frequency_check(model, data: IdData, *, nperseg: int | None = None,
         data: record with enough excitation (all inputs at once for a MIMO estimate).
         nperseg: Welch segment length (default ``min(N // 8, 4096)``, at least 64); for periodic
             excitation, a multiple of the period avoids leakage.
+        noverlap: samples shared by consecutive segments (default half a segment); with
+            periodic data, ``nperseg`` = the period, ``noverlap=0`` and ``window="boxcar"``
+            give leakage-free spectra at the excited lines.
         window: Welch window.
 
     Returns:
@@ -385,7 +388,8 @@ def frequency_check(model, data: IdData, *, nperseg: int | None = None,
     nu, ny = data.n_inputs, data.n_outputs
 
     def csd(a, b):
-        return signal.csd(a, b, fs=fs, window=window, nperseg=nperseg, detrend=False)
+        return signal.csd(a, b, fs=fs, window=window, nperseg=nperseg, noverlap=noverlap,
+                          detrend=False)
 
     f, _ = csd(u[:, 0], u[:, 0])
     s_uu = np.empty((f.size, nu, nu), dtype=complex)

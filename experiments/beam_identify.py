@@ -1,0 +1,222 @@
+"""Identify the beam: multisines on Act1 and Act2, a 14th-order PEM model, checked on a new record.
+
+1. Excitation: a random-phase multisine with minimised crest factor (labrig.ident.multisine) on
+   each actuator, independent phases per actuator, flat over ``--band`` (3-600 Hz), peak
+   ``--amplitude`` volts at the patch (20 V), checked against the calibration's ``limits_v`` before
+   anything is sent; ``--periods`` periods of ``--period`` seconds (6 x 1 s). A second record with
+   new phases (``--validation-periods``, 3) is the validation data. The first period of each
+   record is dropped (transient); means are removed.
+2. Identification: ``labrig.ident.pem`` of order ``--order`` (14) in innovations form, started
+   from the best subspace estimate (PO-MOESP at several decimations), refined by
+   Levenberg-Marquardt with the initial state estimated; ``--focus prediction`` (default) or
+   ``simulation`` (output error).
+3. Validation on the second record: fit % per output with x0 estimated (as MATLAB's compare),
+   residual whiteness and input-independence tests at 99 %, and the model's frequency response
+   against the Welch estimate from both records (two input realisations make the 2 x 2
+   cross-spectral matrix regular). The modal table (frequency, damping) is printed next to the
+   simulated plant's modes (on hardware: of ``--reference``, a model file).
+4. Stored in the run file: both records (streams ``sensors``/``actuators`` and
+   ``validation_sensors``/``validation_actuators``), the model at ``/results/models/beam14`` (and
+   the subspace start at ``/results/models/beam14_subspace``), K, x0, the modal table, the
+   singular values, the loss history, the fits and test statistics. A calibration uses the model
+   with ``[plant] source = "file"``, ``model = "<run.h5>:/results/models/beam14"`` (or the file
+   written by ``--model-file``). The model maps patch volts to sensor readings, so it includes
+   the sensor's front end; as a simulator plant that high-pass (0.41 Hz on the beam) counts twice.
+
+Run: ``labrig run beam-identify [--rig beam] [--backend sim] [--out runs] [--order 14]
+[--focus prediction] [--model-file beam14.h5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from labrig.errors import LabrigError
+from labrig.experiment import Experiment
+from labrig.ident import IdData, modal_table, multisine, pem
+from labrig.ident.validation import compare, frequency_check, residual_test
+from labrig.live import LIVE_MODES
+from labrig.modelfile import load_statespace, save_statespace
+from labrig.rig import Rig
+
+ACTUATORS = ("act1", "act2")
+SENSOR = "sensor"
+ORDER = 14
+PERIOD_S = 1.0          # 1 Hz frequency resolution
+PERIODS = 6             # estimation record; the first is dropped
+VALIDATION_PERIODS = 3  # validation record; the first is dropped
+AMPLITUDE_V = 20.0      # peak patch voltage, well inside -50..+150 V
+BAND_HZ = (3.0, 600.0)  # covers the bending modes below 500 Hz (shared/PHYSICS.md)
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="labrig run beam-identify",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--rig", default="beam", help="rig name or calibration file (beam)")
+    parser.add_argument("--backend", default=None, help="override the DAQ backend (e.g. sim)")
+    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
+    parser.add_argument("--live", default="save", choices=LIVE_MODES,
+                        help="Rerun recording: save, spawn, serve or off (save)")
+    parser.add_argument("--order", type=int, default=ORDER, help=f"model order ({ORDER})")
+    parser.add_argument("--focus", default="prediction", choices=("prediction", "simulation"),
+                        help="PEM criterion (prediction)")
+    parser.add_argument("--period", type=float, default=PERIOD_S,
+                        help=f"multisine period, s ({PERIOD_S:g})")
+    parser.add_argument("--periods", type=int, default=PERIODS,
+                        help=f"estimation periods, the first dropped ({PERIODS})")
+    parser.add_argument("--validation-periods", type=int, default=VALIDATION_PERIODS,
+                        help=f"validation periods, the first dropped ({VALIDATION_PERIODS})")
+    parser.add_argument("--amplitude", type=float, default=AMPLITUDE_V,
+                        help=f"peak patch voltage of each multisine, V ({AMPLITUDE_V:g})")
+    parser.add_argument("--band", type=float, nargs=2, default=BAND_HZ, metavar=("LOW", "HIGH"),
+                        help=f"excited band, Hz ({BAND_HZ[0]:g} {BAND_HZ[1]:g})")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed of the estimation phases (validation: seed + 1); random if "
+                             "omitted, recorded in the run file either way")
+    parser.add_argument("--model-file", default=None,
+                        help="also write the model to this HDF5 model file")
+    parser.add_argument("--reference", default=None,
+                        help="model whose modes the table compares with (default: the "
+                             "simulated plant)")
+    args = parser.parse_args(argv)
+    if args.order < 2 or args.period <= 0 or args.periods < 2 or args.validation_periods < 2:
+        parser.error("need --order >= 2, --period > 0, --periods >= 2, --validation-periods >= 2")
+    if not (0 <= args.band[0] < args.band[1]) or args.amplitude <= 0:
+        parser.error("need 0 <= LOW < HIGH for --band and a positive --amplitude")
+    return args
+
+
+def reference_modes(plant, band_hz: tuple[float, float]) -> np.ndarray:
+    """Natural frequencies (Hz) of the oscillatory modes of ``plant`` inside ``band_hz``."""
+    f = np.array([m.frequency_hz for m in modal_table(plant) if m.damping_ratio < 1.0])
+    return f[(f >= band_hz[0]) & (f <= band_hz[1])]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    seed = args.seed if args.seed is not None else secrets.randbits(31)
+    seeds = {"estimation": seed, "validation": seed + 1}
+    started = time.monotonic()
+    with Rig.open(args.rig, backend=args.backend) as rig:
+        for name in (*ACTUATORS, SENSOR):
+            if name not in rig.actuators + rig.sensors:
+                raise LabrigError(f"{rig.calibration_path}: rig {rig.name!r} has no channel "
+                                  f"{name!r} (beam-identify needs act1, act2 and sensor)")
+        rate = rig.sample_rate_hz
+        if args.band[1] >= rate / 2:
+            raise LabrigError(f"--band must stay below the Nyquist frequency {rate / 2:g} Hz")
+        period = int(round(args.period * rate))
+        limits = rig.limits_v[[rig.actuators.index(a) for a in ACTUATORS]]
+
+        def excitation(which: str, n_periods: int):
+            return multisine(period, rate, tuple(args.band), amplitude_v=args.amplitude,
+                             n_channels=len(ACTUATORS), n_periods=n_periods, seed=seeds[which],
+                             limits_v=limits)
+
+        x_est = excitation("estimation", args.periods)
+        x_val = excitation("validation", args.validation_periods)
+        reference = load_statespace(args.reference) if args.reference else rig.measured_plant
+        plant_source = rig.calibration.plant.source if rig.plant is not None else "hardware"
+        params = {"order": args.order, "focus": args.focus, "period_s": args.period,
+                  "periods": args.periods, "validation_periods": args.validation_periods,
+                  "amplitude_v": args.amplitude, "band_hz": list(args.band),
+                  "sample_rate_hz": rate, "plant_source": plant_source,
+                  "crest_factor": x_est.crest_factor().tolist()}
+        with Experiment("beam-identify", rig=rig, params=params, out=args.out, live=args.live,
+                        seeds=seeds) as run:
+            records = []
+            for x, streams in ((x_est, ("sensors", "actuators")),
+                               (x_val, ("validation_sensors", "validation_actuators"))):
+                acq = rig.acquire(n_samples=x.n_samples, streams=streams, progress=_progress,
+                                  excitation={a: x.values[:, i] for i, a in enumerate(ACTUATORS)})
+                u = np.stack([acq.actuator(a) for a in ACTUATORS], axis=1)
+                data = IdData(u, acq.sensor(SENSOR), 1.0 / rate, ACTUATORS, [SENSOR],
+                              units={SENSOR: acq.sensor_units[acq.sensor_names.index(SENSOR)]})
+                records.append(data[period:].detrend())
+            print(file=sys.stderr)
+            est, val = records
+            run.event("identification", f"pem order {args.order}, focus {args.focus}")
+            res = pem(est, args.order, focus=args.focus)
+            fit = compare(res, val)
+            fit_start = compare(res.initial, val)
+            rt = residual_test(res, val)
+            both = IdData(np.vstack([est.u, val.u]), np.vstack([est.y, val.y]), est.dt,
+                          ACTUATORS, [SENSOR])
+            fc = frequency_check(res, both, nperseg=period, noverlap=0, window="boxcar")
+            frf_error = fc.relative_error(tuple(args.band), min_coherence=0.9)
+
+            name = f"beam{args.order}"
+            ref = run.save_model(name, res.sys, method="pem", focus=args.focus,
+                                 validation_fit_percent=float(fit.fit_percent[0]))
+            run.save_model(f"{name}_subspace", res.initial.sys, method="subspace PO-MOESP",
+                           horizon=list(res.initial.horizon))
+            modes = res.modal_table()
+            run.save_array("modal_table", np.array([[m.frequency_hz, m.damping_ratio]
+                                                    for m in modes]),
+                           columns=["frequency_hz", "damping_ratio"])
+            run.save_array("innovations_gain", res.K, unit="state per V")
+            run.save_array("initial_state", res.x0)
+            run.save_array("singular_values", res.initial.singular_values)
+            run.save_array("loss_history", np.array(res.loss_history))
+            run.save_array("frf_frequencies_hz", fc.frequencies_hz, unit="Hz")
+            run.save_array("frf_model", np.abs(fc.model), unit="V/V")
+            run.save_array("frf_welch", np.abs(fc.estimate), unit="V/V")
+            run.metric("subspace_fit_percent", float(fit_start.fit_percent[0]), "%")
+            run.metric("whiteness_statistic", float(rt.whiteness_statistic[0]), "1")
+            run.metric("whiteness_threshold", rt.whiteness_threshold, "1")
+            run.metric("independence_statistic", rt.independence_statistic[0], "1")
+            run.metric("independence_threshold", rt.independence_threshold, "1")
+            run.metric("residual_tests_passed", int(rt.passed), "1")
+            run.metric("frf_median_relative_error", frf_error[0], "1")
+            run.metric("pem_iterations", res.n_iterations, "1")
+            run.headline("validation_fit_percent", float(fit.fit_percent[0]), "%")
+            if args.model_file:
+                save_statespace(args.model_file, res.sys, method="pem", focus=args.focus,
+                                source_run=str(run.path))
+            elapsed = time.monotonic() - started
+            run.metric("wall_time_s", elapsed, "s")
+
+    expected = reference_modes(reference, tuple(args.band)) if reference is not None else None
+    print(f"beam-identify: order {args.order}, focus {args.focus}; multisine "
+          f"{args.band[0]:g}-{args.band[1]:g} Hz, {args.amplitude:g} V peak on act1 and act2 "
+          f"(crest factors {', '.join(f'{c:.2f}' for c in x_est.crest_factor())}); "
+          f"{args.periods} + {args.validation_periods} periods of {args.period:g} s at {rate:g} Hz "
+          f"(plant: {plant_source}); {elapsed:.1f} s")
+    independence = ", ".join(f"{q:.1f}" for q in rt.independence_statistic[0])
+    print(f"  validation fit: {fit.fit_percent[0]:.2f} % (subspace start "
+          f"{fit_start.fit_percent[0]:.2f} %); residual tests at 99 %: "
+          f"{'passed' if rt.passed else 'FAILED'} (whiteness {rt.whiteness_statistic[0]:.1f} / "
+          f"{rt.whiteness_threshold:.1f}, inputs {independence} / "
+          f"{rt.independence_threshold:.1f}); FRF vs Welch: median error "
+          f"{', '.join(f'{100 * e:.1f} %' for e in frf_error[0])}")
+    print(f"  {'mode':>4}  {'frequency Hz':>12}  {'damping %':>9}  {'reference Hz':>12}  "
+          f"{'error %':>8}")
+    for i, m in enumerate(modes, 1):
+        row = f"  {i:>4}  {m.frequency_hz:12.3f}  {100 * m.damping_ratio:9.3f}"
+        if expected is not None and expected.size and m.damping_ratio < 1.0:
+            j = int(np.argmin(np.abs(expected - m.frequency_hz)))
+            err = 100 * (m.frequency_hz - expected[j]) / expected[j]
+            row += f"  {expected[j]:12.3f}  {err:8.3f}"
+        print(row)
+    print(f"  model: {ref}")
+    if args.model_file:
+        print(f"  model file: {Path(args.model_file).resolve()}")
+    print(f"  calibration: [plant] source = \"file\", model = \"{ref}\"")
+    return 0
+
+
+def _progress(done: int, total: int) -> None:
+    percent = 100 * done // total
+    if percent != getattr(_progress, "last", None):
+        _progress.last = percent
+        print(f"\rbeam-identify: acquiring {percent:3d}%", end="", file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
