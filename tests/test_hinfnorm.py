@@ -475,6 +475,21 @@ def test_closed_form_modal_route_matches_direct_solves() -> None:
     for k, G in enumerate(fr.response(w)):
         direct = C @ np.linalg.solve(1j * w[k] * np.eye(60) - A, B) + D
         np.testing.assert_allclose(G, direct, rtol=1e-9, atol=1e-12 * np.abs(direct).max())
+    # the gradient partials on this route, against central differences of sigma_max(G(j w))
+    sigma, dA, dB, _, _ = sigma_max_gradient(fr, 1234.5)
+
+    def sigma_at(A_: np.ndarray, B_: np.ndarray) -> float:
+        return peak_singular_vectors(control.ss(A_, B_, C, D), 1234.5)[0]
+
+    for name, dM, idx in (("A", dA, (21, 20)), ("B", dB, (21, 1))):
+        h = 1e-6 * max(abs((A if name == "A" else B)[idx]), 1.0)
+        E = np.zeros_like(A if name == "A" else B)
+        E[idx] = h
+        if name == "A":
+            sp, sm = sigma_at(A + E, B), sigma_at(A - E, B)
+        else:
+            sp, sm = sigma_at(A, B + E), sigma_at(A, B - E)
+        assert dM[idx] == pytest.approx((sp - sm) / (2 * h), rel=1e-5)
 
 
 def test_schur_fallback_for_defective_a() -> None:
