@@ -163,8 +163,9 @@ class StaticGain(Tunable):
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
         """Normal entries (HIFOO's random starts) with a standard deviation drawn log-uniformly in
-        ``[scale / 10, 10 scale]``, so that the starts also explore high- and low-gain basins."""
-        spread = 10.0 ** rng.uniform(-1.0, 1.0)
+        ``[scale, 100 scale]``: the starts also explore the high-gain basins where many static
+        output feedback problems have their best local minima (COMPleib AC3, HE3, DIS2)."""
+        spread = 10.0 ** rng.uniform(0.0, 2.0)
         return self.scale * spread * rng.standard_normal(self.n_params)
 
     def pack(self, **values: Any) -> np.ndarray:

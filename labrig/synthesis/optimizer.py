@@ -6,7 +6,7 @@ methods"; Burke, Lewis & Overton 2005, "A robust gradient sampling algorithm for
 nonconvex optimization"), for every start:
 
 1. stabilisation: BFGS on the spectral abscissa of the closed loop (spectral radius in discrete
-   time) until it is below ``-stab_margin``;
+   time) until it is below ``-stab_margin`` (or as low as it gets, if still negative);
 2. BFGS with a weak Wolfe line search on the closed-loop H-infinity norm, whose gradient at the peak
    frequency comes from the top singular vectors (:meth:`ClosedLoop.hinf_gradient`); it stops when
    the smallest convex combination of the gradients at recent nearby iterates is small, when the
@@ -57,7 +57,7 @@ from labrig.synthesis.lft import (
     split_plant,
 )
 
-DEFAULT_STARTS = 6
+DEFAULT_STARTS = 8
 
 
 class NoStabilizingControllerError(LabrigError):
@@ -82,14 +82,16 @@ class Options:
 
     ``max_iterations`` bounds each BFGS run, ``tol`` is the relative stopping tolerance on the
     least-norm convex combination of recent gradients, ``stab_margin`` the spectral abscissa (1/s)
-    the stabilisation phase must reach, ``sample_radii`` the gradient-sampling radii (relative to
+    at which the stabilisation phase stops (a target: a start that only reaches a smaller negative
+    abscissa still goes on; starting the H-infinity phase away from the stability boundary finds
+    better local minima), ``sample_radii`` the gradient-sampling radii (relative to
     ``max(1, |theta|)``), ``peak_rtol`` how close to gamma a second peak or singular value must be
     to contribute a subgradient, ``norm_tol`` the tolerance passed to :func:`hinfnorm`.
     """
 
     max_iterations: int = 1000
     tol: float = 1e-6
-    stab_margin: float = 1e-6
+    stab_margin: float = 0.1
     gradient_sampling: bool = True
     sample_radii: tuple[float, ...] = (1e-4, 1e-5, 1e-6)
     sampling_iterations: int = 10
@@ -538,7 +540,8 @@ def _run_start(
     obj = Objective(problem.parts, problem.controller, opts)
     rng = np.random.default_rng(seed)
     stab_log, hinf_log, gs_log = _RunLog(), _RunLog(), _RunLog()
-    target = (1.0 - opts.stab_margin) if obj.discrete else -opts.stab_margin
+    # Re s < -margin maps to |z| < exp(-margin dt) in discrete time.
+    target = np.exp(-opts.stab_margin * obj.parts.dt) if obj.discrete else -opts.stab_margin
     theta, alpha, _, _ = bfgs(
         obj.abscissa, theta0, opts.max_iterations, opts.tol, stop_below=target, log=stab_log
     )
@@ -546,10 +549,22 @@ def _run_start(
     gamma = np.inf
     status = stab_log.status
     if alpha < limit:
-        theta, gamma, _, _ = bfgs(obj.hinf, theta, opts.max_iterations, opts.tol, log=hinf_log)
-        status = hinf_log.status
-        if opts.gradient_sampling and np.isfinite(gamma) and status != "converged":
+        gamma = np.inf
+        # BFGS stopped on a kink (a failed line search) is followed by gradient sampling, and
+        # restarted from where that left it (a fresh curvature model) while this still pays and
+        # the iteration budget lasts.
+        for _ in range(4):
+            before = gamma
+            budget = opts.max_iterations - hinf_log.iterations
+            theta, gamma, _, _ = bfgs(obj.hinf, theta, budget, opts.tol, log=hinf_log)
+            if not (opts.gradient_sampling and np.isfinite(gamma)):
+                break
+            if hinf_log.status == "converged" and np.isfinite(before):
+                break
             theta, gamma = gradient_sampling(obj, theta, gamma, opts, rng, gs_log)
+            if hinf_log.iterations >= opts.max_iterations or not gamma < before * (1.0 - 1e-4):
+                break
+        status = hinf_log.status
         alpha = obj.abscissa(theta)[0]
     else:
         status = f"not stabilised ({stab_log.status})"

@@ -4,7 +4,9 @@
 or structure reaches a lower closed-loop norm. Two routes:
 
 - ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), used when its rank
-  conditions hold (D12 of full column rank, D21 of full row rank);
+  conditions hold (D12 of full column rank, D21 of full row rank); when its controller does not
+  achieve the level it reports, the Riccati route is taken as well and the lower verified level
+  kept;
 - ``"riccati"``: otherwise (or when SB10AD fails), the plant is regularised by ``eps`` (extra
   performance outputs ``eps [x; u]`` and exogenous inputs ``eps [w_x; w_y]``, which can only raise
   the optimal level and restore the rank conditions), the level is found by a bisection on gamma
@@ -213,7 +215,32 @@ def hinfsyn_reference(
             K0 = None
         if K0 is not None:
             K = undo_d22(K0)
-            return ReferenceResult(_verified(P, K, nmeas, ncon), float(gam), K, "sb10ad", 0.0)
+            found = ReferenceResult(_verified(P, K, nmeas, ncon), float(gam), K, "sb10ad", 0.0)
+            if method == "sb10ad" or found.gamma <= found.gamma_reported * (1 + 1e-4):
+                return found
+            # SB10AD's controller does not achieve its reported level: take the Riccati route
+            # as well and keep whichever verified level is lower.
+            other = _riccati_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22)
+            return other if other is not None and other.gamma < found.gamma else found
+    best = _riccati_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22)
+    if best is None:
+        raise ValueError(
+            "P: no stabilising full-order controller was found (is (A, B2) stabilisable and "
+            "(C2, A) detectable?)"
+        )
+    return best
+
+
+def _riccati_reference(
+    P: control.StateSpace,
+    P0: control.StateSpace,
+    nmeas: int,
+    ncon: int,
+    regularization: float,
+    rtol: float,
+    undo_d22: Callable[[control.StateSpace], control.StateSpace],
+) -> ReferenceResult | None:
+    """The Riccati route over several eps; the lowest verified level, None if all fail."""
     scale = max(1.0, float(np.max(np.abs(np.block([[P.A, P.B], [P.C, P.D]])))))
     best: ReferenceResult | None = None
     previous = np.inf
@@ -227,11 +254,6 @@ def hinfsyn_reference(
         if abs(found.gamma - previous) <= 1e-5 * found.gamma:
             break
         previous = found.gamma
-    if best is None:
-        raise ValueError(
-            "P: no stabilising full-order controller was found (is (A, B2) stabilisable and "
-            "(C2, A) detectable?)"
-        )
     return best
 
 
