@@ -352,7 +352,11 @@ def initial_estimate(
     then minimises; the winner's ``B``, ``D``, ``x0`` and ``K`` are then fitted on all the data.
 
     Example:
-        >>> init = initial_estimate(est, 14)  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+        >>> initial_estimate(data, 2, decimations=(1, 2)).nx
+        2
     """
     rank_data = data[: min(data.n_samples, ranking_samples)]
     best_q, best_cost = None, np.inf
@@ -426,8 +430,12 @@ def pem(
         A :class:`PemResult`.
 
     Example:
-        >>> res = pem(est, 4, focus="simulation")  # doctest: +SKIP
-        >>> res.modal_table()  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+        >>> m = pem(data, 2, focus="simulation").modal_table()[0]
+        >>> round(m.frequency_hz, 4), round(m.damping_ratio, 3)
+        (0.0519, 0.162)
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")

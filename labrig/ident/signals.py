@@ -204,7 +204,7 @@ def prbs(
 
     Example:
         >>> x = prbs(order=10, sample_rate_hz=5000.0, amplitude_v=2.0, clock_divider=3, seed=7)
-        >>> x.period_samples, sorted(set(x.values[:, 0]))
+        >>> x.period_samples, np.unique(x.values).tolist()
         (3069, [-2.0, 2.0])
     """
     if (isinstance(order, bool) or not isinstance(order, (int, np.integer))

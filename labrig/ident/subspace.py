@@ -120,8 +120,12 @@ def n4sid(
         A :class:`SubspaceResult`; ``result.singular_values`` shows the order.
 
     Example:
-        >>> est = n4sid(data, 4)  # doctest: +SKIP
-        >>> est.sys.nstates, est.singular_values[:6]  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+        >>> est = n4sid(data, 2)
+        >>> np.abs(np.linalg.eigvals(est.sys.A)).round(3).tolist()
+        [0.949, 0.949]
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -167,7 +171,11 @@ def add_innovations_gain(result: SubspaceResult, data: IdData) -> SubspaceResult
     """``result`` with its innovations gain ``K`` estimated on ``data`` for its (A, B, C, D, x0).
 
     Example:
-        >>> res = add_innovations_gain(n4sid(data, 4, innovations=False), data)  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+        >>> add_innovations_gain(n4sid(data, 2, innovations=False), data).K.shape
+        (2, 1)
     """
     su, sy = _scales(data.u), _scales(data.y)
     A = np.asarray(result.sys.A)

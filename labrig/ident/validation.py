@@ -144,9 +144,12 @@ def compare(model, data: IdData, *, x0="estimate", prediction: bool = False,
         A :class:`CompareResult`.
 
     Example:
-        >>> r = compare(result, val)  # doctest: +SKIP
-        >>> r.as_dict()  # doctest: +SKIP
-        {'sensor': 98.7}
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(500, 1))
+        >>> y = control.forced_response(sys, U=u.T, X0=[1.0, -2.0]).outputs
+        >>> r = compare(sys, IdData(u, y, 1.0))
+        >>> r.x0.round(6).tolist(), r.fit_percent.round(6).tolist()
+        ([1.0, -2.0], [100.0])
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -161,7 +164,10 @@ def predict(model, data: IdData, *, K: np.ndarray | None = None, x0="estimate") 
     """(n_samples, ny) one-step-ahead predictions ``yhat(t | t-1)`` (simulation when K is zero).
 
     Example:
-        >>> e = val.y - predict(result, val)  # doctest: +SKIP
+        >>> sys = control.ss([[0.5]], [[1.0]], [[1.0]], 0, 1.0)
+        >>> data = IdData([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], 1.0)
+        >>> predict(sys, data, K=np.array([[0.5]]), x0="zero")[:, 0].tolist()
+        [0.0, 1.0, 0.5]
     """
     A, B, C, D, Km = _model_parts(model, data, K)
     return _run(A, B, C, D, Km, data, x0)[0]
@@ -249,8 +255,12 @@ def residual_test(model, data: IdData, *, K: np.ndarray | None = None, max_lag: 
         A :class:`ResidualTest`; ``.passed`` is the verdict.
 
     Example:
-        >>> rt = residual_test(result, val)  # doctest: +SKIP
-        >>> rt.passed, rt.fraction_outside_band()  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> rng = np.random.default_rng(0)
+        >>> u = rng.normal(size=(2000, 1))
+        >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
+        >>> residual_test(sys, IdData(u, y, 1.0), K=np.zeros((2, 1))).passed
+        True
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -371,8 +381,13 @@ def frequency_check(model, data: IdData, *, nperseg: int | None = None,
         A :class:`FrequencyCheck`.
 
     Example:
-        >>> fc = frequency_check(result, val, nperseg=5000)  # doctest: +SKIP
-        >>> fc.relative_error((5.0, 500.0))  # doctest: +SKIP
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> rng = np.random.default_rng(0)
+        >>> u = rng.normal(size=(2000, 1))
+        >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
+        >>> fc = frequency_check(sys, IdData(u, y, 1.0), nperseg=256)
+        >>> fc.estimate.shape, bool(fc.relative_error()[0, 0] < 0.01)
+        ((1, 1, 129), True)
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
