@@ -20,13 +20,16 @@ from labrig.rig import Rig
 TARGET_SAMPLES_PER_S = 1e6
 
 
-def best_of(repeats: int, func) -> float:
-    best = np.inf
+def best_of(repeats: int, func) -> tuple[float, float]:
+    """Best wall time and best CPU time of this process (s) over ``repeats`` calls. On a shared
+    machine the CPU time is the figure that does not depend on what else runs."""
+    wall, cpu = np.inf, np.inf
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         func()
-        best = min(best, time.perf_counter() - start)
-    return best
+        wall = min(wall, time.perf_counter() - start)
+        cpu = min(cpu, time.process_time() - start_cpu)
+    return wall, cpu
 
 
 def main() -> None:
@@ -47,19 +50,21 @@ def main() -> None:
             results[block_s] = wall
     num, den = control.tfdata(control.ss2tf(g))
     b, a = np.ravel(num[0][0]), np.ravel(den[0][0])
-    anchor = best_of(args.repeats, lambda: scipy.signal.lfilter(b, a, excitation))
+    anchor, anchor_cpu = best_of(args.repeats, lambda: scipy.signal.lfilter(b, a, excitation))
 
     channels = len(rig.sensors) + len(rig.actuators)
     print(f"simulated beam, {n} samples at {rate:g} Hz ({n / rate:g} s of rig time), "
           f"{g.nstates} plant states, noise and 16-bit converters on")
     print(f"anchor: scipy.signal.lfilter of the order-{len(a) - 1} plant transfer function: "
-          f"{n / anchor / 1e6:.2f} M samples/s ({anchor * 1e3:.1f} ms)")
-    for block_s, wall in results.items():
+          f"{n / anchor / 1e6:.2f} M samples/s ({anchor * 1e3:.1f} ms wall, "
+          f"{anchor_cpu * 1e3:.1f} ms CPU)")
+    for block_s, (wall, cpu) in results.items():
         rate_sps = n / wall
-        print(f"rig.acquire, blocks of {block_s:g} s: {rate_sps / 1e6:.2f} M samples/s "
-              f"({rate_sps * channels / 1e6:.2f} M channel-samples/s, {wall * 1e3:.0f} ms, "
-              f"{rate_sps / rate:.0f}x real time); ratio to target "
-              f"{rate_sps / TARGET_SAMPLES_PER_S:.2f}, to anchor {anchor / wall:.3f}")
+        print(f"rig.acquire, blocks of {block_s:g} s: {rate_sps / 1e6:.2f} M samples/s of wall "
+              f"time ({rate_sps * channels / 1e6:.2f} M channel-samples/s, {rate_sps / rate:.0f}x "
+              f"real time), {n / cpu / 1e6:.2f} M per CPU second; ratio to target "
+              f"{rate_sps / TARGET_SAMPLES_PER_S:.2f} (CPU: {n / cpu / TARGET_SAMPLES_PER_S:.2f}), "
+              f"to anchor {anchor / wall:.3f} (CPU: {anchor_cpu / cpu:.3f})")
 
 
 if __name__ == "__main__":

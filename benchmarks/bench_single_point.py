@@ -1,10 +1,11 @@
 """Single-point loop on the simulated beam: read one sample -> 5th-order controller -> write one.
 
-Per-iteration cost of ``labrig.loop.run_loop`` (the simulated DAQ tick with power stage, plant,
-noise and converters; the rig's scaling, clamping and block logging; the controller) against the
-anchor measured in the same run: a bare numpy state-space step of the same 5th-order controller
-(``x = A x + B y; u = C x + D y`` with ``np.dot``) in a Python loop. Target: under 20 us an
-iteration (a 10 kHz loop with 5x headroom). Run: ``python benchmarks/bench_single_point.py``.
+Per-iteration cost (wall time, and CPU time of this process) of ``labrig.loop.run_loop`` (the
+simulated DAQ tick with power stage, plant, noise and converters; the rig's scaling, clamping and
+block logging; the controller) against the anchor measured in the same run: a bare numpy
+state-space step of the same 5th-order controller (``x = A x + B y; u = C x + D y`` with
+``np.dot``) in a Python loop. Target: under 20 us an iteration (a 10 kHz loop with 5x headroom).
+Run: ``python benchmarks/bench_single_point.py``.
 """
 
 from __future__ import annotations
@@ -36,12 +37,12 @@ def bare_step(sys: control.StateSpace, n: int) -> float:
     a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     x = np.zeros(a.shape[0])
     y = np.zeros(1)
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     for _ in range(n):
         u = np.dot(c, x) + np.dot(d, y)
         x = np.dot(a, x) + np.dot(b, y)
         y[0] = u[0]
-    return (time.perf_counter() - start) / n
+    return (time.perf_counter() - start) / n, (time.process_time() - start_cpu) / n
 
 
 def main() -> None:
@@ -52,25 +53,32 @@ def main() -> None:
     n = args.iterations
     with Rig.open("beam", backend="sim") as rig:
         sys = controller(rig.sample_rate_hz)
-        best, compute = np.inf, np.inf
+        best, compute, best_cpu = np.inf, np.inf, np.inf
         for _ in range(args.repeats):
             ctl = StateSpaceController(sys, ramp_s=0.0)
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             res = run_loop(rig, ctl, n_samples=n, excitation={"act2": np.full(n, 5.0)})
             wall = (time.perf_counter() - start) / n
+            best_cpu = min(best_cpu, (time.process_time() - start_cpu) / n)
             if wall < best:
                 best, compute = wall, res.compute_us_mean
-    anchor = min(bare_step(sys, n) for _ in range(args.repeats))
+    anchors = [bare_step(sys, n) for _ in range(args.repeats)]
+    anchor = min(w for w, _ in anchors)
+    anchor_cpu = min(c for _, c in anchors)
     ctl = StateSpaceController(sys, ramp_s=0.0)
     y = np.zeros(1)
     step_s = min(timeit.repeat(lambda: ctl.step(y), number=n, repeat=args.repeats)) / n
     print(f"simulated beam at {rig.sample_rate_hz:g} Hz, {n} iterations, 5th-order controller")
-    print(f"anchor: bare numpy state-space step: {anchor * 1e6:.2f} us/iteration")
+    print(f"anchor: bare numpy state-space step: {anchor * 1e6:.2f} us/iteration "
+          f"({anchor_cpu * 1e6:.2f} us of CPU)")
     print(f"StateSpaceController.step alone: {step_s * 1e6:.2f} us ({step_s / anchor:.2f} of the "
           "anchor)")
     print(f"run_loop: {best * 1e6:.2f} us/iteration in all ({compute:.2f} us from the sample's "
           f"arrival to the write); ratio to target {best * 1e6 / TARGET_US:.2f} "
           f"(below 1 meets it), to anchor {best / anchor:.2f}")
+    print(f"run_loop CPU time: {best_cpu * 1e6:.2f} us/iteration; ratio to target "
+          f"{best_cpu * 1e6 / TARGET_US:.2f}, to anchor {best_cpu / anchor_cpu:.2f} (CPU time does "
+          "not count the time other processes hold the cores)")
     print(f"a paced loop at 10 kHz would leave {100e-6 / best:.1f}x headroom")
     with Rig.open("plate", backend="sim") as plate:
         rate = plate.sample_rate_hz
