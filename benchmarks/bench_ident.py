@@ -8,7 +8,10 @@ MATLAB's ``compare``) of
 - labrig: ``initial_estimate`` (subspace, decimations 1/2/4/8) and ``pem`` (both focuses);
 - the anchor: ``nfoursid``'s N4SID on the same data and horizon, measured in the same run.
 
-Run: ``python benchmarks/bench_ident.py [n_samples]``. Not collected by pytest.
+Run: ``python benchmarks/bench_ident.py [n_samples]``. Not collected by pytest. The BLAS runs
+on one thread unless ``OPENBLAS_NUM_THREADS`` is set: the work is tall, skinny products and
+factorisations plus compiled first-order recursions, which threads barely help, and threaded
+OpenBLAS calls are many times slower on a busy machine.
 """
 
 from __future__ import annotations
@@ -17,13 +20,23 @@ import os
 import sys
 import time
 
-import control
-import numpy as np
-import pandas as pd
-from nfoursid.nfoursid import NFourSID
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # must precede importing numpy
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from labrig.ident import IdData, initial_estimate, modal_statespace, multisine, n4sid, pem
-from labrig.ident.validation import compare
+import control  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from nfoursid.nfoursid import NFourSID  # noqa: E402
+
+from labrig.ident import (  # noqa: E402
+    IdData,
+    initial_estimate,
+    modal_statespace,
+    multisine,
+    n4sid,
+    pem,
+)
+from labrig.ident.validation import compare  # noqa: E402
 
 FS = 5000.0
 FREQS_HZ = np.array([8.2, 47.5, 95.0, 131.0, 212.0, 268.0, 440.0])
@@ -103,7 +116,8 @@ def main() -> None:
     truth = plant()
     est, val = record(truth, 1, n), record(truth, 2, 20_000)
     print(f"beam-like plant: 14 states, 2 inputs, 1 output, sampled at {FS:g} Hz; horizon "
-          f"{horizon}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+          f"{horizon}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
+          f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
     print(f"true model's validation fit (noise floor): {compare(truth, val).fit_percent[0]:.3f} %")
 
     try:

@@ -4,6 +4,7 @@ identified model and its validation read back from the run file and the model fi
 from __future__ import annotations
 
 import numpy as np
+from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.commands.run import run_experiment
 from labrig.ident import IdData, modal_table
