@@ -29,7 +29,7 @@ def test_the_shipped_calibrations_load_with_their_channel_maps() -> None:
     assert list(plate.sensors) == [f"sen{i:02d}" for i in range(1, 26)]
     channels = [plate.sensors[f"sen{i:02d}"].daq_channel for i in (1, 13, 25)]
     assert channels == ["ai0", "ai12", "ai24"]
-    assert plate.sensors["sen13"].volts_per_unit == pytest.approx(-1.94)
+    assert plate.sensors["sen13"].volts_per_unit == pytest.approx(-3.87e-8 / 1.5e-7)
     for cal in (beam, plate):  # a placeholder plant says so in the file
         assert cal.plant.source != "placeholder" or "THIS IS A PLACEHOLDER" in cal.text
     assert {"beam", "plate"} <= set(list_calibrations())
@@ -47,6 +47,7 @@ def test_an_error_reads_file_table_key_expectation_and_value(tmp_path: Path) -> 
 
 def test_plant_sub_tables_pass_through_untouched_and_fem_keys_are_free(tmp_path: Path) -> None:
     data = shipped("beam")
+    data["plant"]["source"] = "placeholder"
     data["plant"]["structure"] = {"kind": "beam", "anything": [1, 2], "nested": {"x": 1}}
     cal = load_calibration(write_calibration(tmp_path, data))
     assert cal.plant.table["structure"] == {"kind": "beam", "anything": [1, 2], "nested": {"x": 1}}
@@ -77,7 +78,11 @@ def test_rig_names_are_found_in_labrig_calibrations_first(tmp_path: Path, monkey
 
 
 # -- hypothesis: bad files ----------------------------------------------------------------------
+# The loader's own tables, with the plant table strict too: under source = "fem" the [plant] keys
+# belong to labrig.models, which validates them when the plant is built
+# (tests/test_models_calibration.py).
 BASE = shipped("beam")
+BASE["plant"]["source"] = "placeholder"
 
 REQUIRED = [
     ("rig",), ("rig", "name"), ("rig", "sample_rate_hz"), ("rig", "max_patch_voltage_v"),
