@@ -3,12 +3,10 @@ against SLICOT SB10AD, and the weights / augmented plant helpers against python-
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import control
 import numpy as np
 import pytest
-import scipy.io
+from _compleib import load_compleib
 
 from labrig.synthesis import (
     augmented_plant,
@@ -22,23 +20,8 @@ from labrig.synthesis import (
 from labrig.synthesis.lft import split_plant
 from labrig.synthesis.reference import _regularise, riccati_feasible
 
-DATA = Path(__file__).parent / "data" / "compleib"
 # Full-order optimal levels from the README of tests/data/compleib (an LMI solution).
 FULL_ORDER = {"AC2": 0.11149, "AC7": 0.03787, "HE1": 0.07362, "HE3": 0.79897, "DIS2": 0.94741}
-
-
-def load_compleib(name: str) -> tuple[control.StateSpace, int, int]:
-    """A COMPleib problem as a plant with inputs [w; u] and outputs [z; y] (D22 = 0)."""
-    d = scipy.io.loadmat(DATA / f"{name}.mat")
-    A, B1, B, C1, C, D11, D12, D21 = (
-        np.asarray(d[k], dtype=float) for k in ("A", "B1", "B", "C1", "C", "D11", "D12", "D21")
-    )
-    ny, nu = C.shape[0], B.shape[1]
-    P = control.ss(
-        A, np.hstack([B1, B]), np.vstack([C1, C]),
-        np.block([[D11, D12], [D21, np.zeros((ny, nu))]]),
-    )
-    return P, ny, nu
 
 
 @pytest.mark.parametrize("name", sorted(FULL_ORDER))
