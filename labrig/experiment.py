@@ -19,7 +19,9 @@ The rig is duck-typed; the attributes used are ``name``, ``calibration_path`` (a
 ``time_s``, when present, is the rig's clock: it is set to 0 when the run starts, so streams and
 events share the run's time axis, and :meth:`Experiment.event` stamps events with it. A rig with a
 ``begin_run()`` method has it called instead, to reset its clock and whatever else a new run needs
-(for instance its stream names, so each run file starts with ``sensors`` and ``actuators``).
+(for instance its stream names, so each run file starts with ``sensors`` and ``actuators``), with
+the run file's path when it takes one (a bus traffic log goes next to it); a rig's ``end_run()``,
+when present, is called once the outputs are zeroed, before the sinks are detached.
 
 Example::
 
@@ -201,14 +203,10 @@ class Experiment:
         self.folder.mkdir(parents=True, exist_ok=False)
         self.writer = RunWriter(self.path, metadata)
         self._start = time.monotonic()
-        if self.rig is not None:
-            begin_run = getattr(self.rig, "begin_run", None)
-            if callable(begin_run):
-                begin_run()
-            elif hasattr(self.rig, "time_s"):
-                self.rig.time_s = 0.0
         self.status = "running"
         try:
+            if self.rig is not None:
+                self._begin_rig_run()
             self.live_sink = make_live_sink(self.live, self.rrd_path, **self._live_kwargs())
             if self.rig is not None:
                 for sink in (self.writer, self.live_sink):
@@ -248,12 +246,34 @@ class Experiment:
             if previous_sigint is not None:
                 signal.signal(signal.SIGINT, previous_sigint)
 
+    def _begin_rig_run(self) -> None:
+        begin_run = getattr(self.rig, "begin_run", None)
+        if not callable(begin_run):
+            if hasattr(self.rig, "time_s"):
+                self.rig.time_s = 0.0
+            return
+        try:
+            inspect.signature(begin_run).bind(self.path)
+        except TypeError:
+            begin_run()
+        else:
+            begin_run(self.path)
+
+    def _end_rig_run(self) -> None:
+        end_run = getattr(self.rig, "end_run", None) if self.rig is not None else None
+        if callable(end_run):
+            try:
+                end_run()
+            except Exception as exc:  # the run file must still be closed
+                self._event_quietly("end_run_failed", f"{type(exc).__name__}: {exc}")
+
     def _close_everything(self, status: str, error: str, trace: str) -> None:
         self._restore_sigterm()
         stop_error = self._safe_stop()
         if stop_error:
             status = "failed"
             error = f"{error}; {stop_error}" if error else stop_error
+        self._end_rig_run()
         for sink in self._attached:
             while sink in self.rig.sinks:
                 self.rig.sinks.remove(sink)

@@ -11,26 +11,46 @@ names (or the simulator, ``backend="sim"``), and gives:
   outputs at zero and raises :class:`labrig.errors.SafetyError`; leaving the ``with`` block, by any
   path, zeroes the outputs and disables the amplifiers;
 - every acquired block goes to every sink of ``rig.sinks`` (streams ``"sensors"`` and
-  ``"actuators"``).
+  ``"actuators"``);
+- runs: :class:`labrig.experiment.Experiment` calls :meth:`Rig.begin_run` when a run starts (a
+  fresh clock, stream names, counters and events; the CAN bus traffic log next to the run file
+  when the amplifier asks for one) and :meth:`Rig.end_run` when it ends.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import control
 import numpy as np
 
 from drivers import registry
-from drivers.base import ChannelSpec, DriverError, Timing, TimingMode
+from drivers.base import ChannelSpec, DriverError, Fault, Timing, TimingMode
 from labrig.calibration import Calibration, Sensor, find_calibration, load_calibration
 from labrig.errors import ConfigError, LabrigError, SafetyError
 
 DEFAULT_BLOCK_S = 0.1
+#: Amplifier backends that take an ``on_fault`` hook in their context (called once, from the
+#: driver's own thread, with the event that ended the run).
+FAULT_HOOK_BACKENDS = ("canamp",)
+
+
+def fault_names(fault: Fault) -> str:
+    """The flags of a fault as words: ``"output trip + over-current"``.
+
+    Example:
+        >>> fault_names(Fault.OUTPUT_TRIP | Fault.OVER_CURRENT)
+        'output trip + over-current'
+    """
+    words = [f.name.lower().replace("_", " ").replace("over ", "over-")
+             for f in Fault if f and f in Fault(fault)]
+    return " + ".join(words) or "no fault"
 
 
 def sensor_front_end(sensor: Sensor) -> control.StateSpace:
@@ -138,7 +158,8 @@ class Rig:
     patches), ``sensor_volts_per_unit`` (shape ``(sensors,)``), ``plant`` (the simulated plant in
     calibrated units, or ``None`` on hardware), ``daq``, ``amplifier``, ``sinks`` (a list),
     ``time_s`` (the rig's clock: seconds of samples run since opening, or since the experiment set
-    it), ``clamped_samples`` (commands clamped so far), ``events`` (every ``(t, kind, message)``).
+    it), ``clamped_samples`` (commands clamped so far), ``events`` (every ``(t, kind, message)``);
+    the last three, and the stream names, start again at each :meth:`begin_run`.
 
     Example:
         >>> with Rig.open("beam") as rig:
@@ -148,7 +169,7 @@ class Rig:
     """
 
     def __init__(self, calibration: Calibration, daq: Any, amplifier: Any, backend: str,
-                 plant: control.StateSpace | None):
+                 plant: control.StateSpace | None, amplifier_faults: deque | None = None):
         cal = calibration
         self.calibration = cal
         self.name = cal.name
@@ -173,6 +194,10 @@ class Rig:
                          for a in cal.actuators.values()}
         self._stream_names: set[str] = set()
         self._closed = False
+        # Fault events the amplifier's own thread reported through its on_fault hook (deque
+        # append and popleft are thread-safe); recorded and acted on from the rig's thread.
+        self._amplifier_faults: deque | None = amplifier_faults
+        self._traffic_log: Path | None = None
 
     # -- opening -------------------------------------------------------------------------------
     @classmethod
@@ -204,18 +229,22 @@ class Rig:
             context["plant"] = _series_front_ends(plant, list(cal.sensors.values()), False)
         daq = _open_part(cal, "daq", daq_name, daq_backend.open_daq, cal.daq.table(daq_name),
                          context)
+        amp_context: dict[str, Any] = {
+            "daq": daq, "channels": list(cal.actuators),
+            "gains_v_per_v": [a.gain_v_per_v for a in cal.actuators.values()],
+            "limits_v": [list(a.limits_v) for a in cal.actuators.values()],
+            "calibration_path": cal.path}
+        faults: deque | None = None
+        if amp_name in FAULT_HOOK_BACKENDS:
+            faults = deque()
+            amp_context["on_fault"] = faults.append
         try:
-            amp = _open_part(
-                cal, "amplifier", amp_name, amp_backend.open_amplifier,
-                cal.amplifier.table(amp_name),
-                {"daq": daq, "channels": list(cal.actuators),
-                 "gains_v_per_v": [a.gain_v_per_v for a in cal.actuators.values()],
-                 "limits_v": [list(a.limits_v) for a in cal.actuators.values()],
-                 "calibration_path": cal.path})
+            amp = _open_part(cal, "amplifier", amp_name, amp_backend.open_amplifier,
+                             cal.amplifier.table(amp_name), amp_context)
         except BaseException:
             daq.close()
             raise
-        rig = cls(cal, daq, amp, daq_name, plant)
+        rig = cls(cal, daq, amp, daq_name, plant, faults)
         try:
             rig._check_amplifier_setup()
         except BaseException:
@@ -243,6 +272,65 @@ class Rig:
     def calibration_text(self) -> str:
         """The calibration file verbatim."""
         return self.calibration.text
+
+    # -- runs ----------------------------------------------------------------------------------
+    def begin_run(self, run_path: str | os.PathLike | None = None) -> None:
+        """Start a new run (``labrig.experiment.Experiment`` calls it): the clock back to 0, the
+        stream names free again (the run's streams are ``sensors`` and ``actuators``), the clamp
+        counter and the event list emptied. With ``run_path`` (the run file) and an amplifier
+        whose settings ask for a traffic log (``log_format``, e.g. ``[amplifier.canamp] log =
+        "blf"``), the CAN bus traffic is logged next to the run file until :meth:`end_run`.
+
+        Example:
+            >>> with Rig.open("beam") as rig:
+            ...     _ = rig.acquire(0.01)
+            ...     rig.begin_run()
+            ...     rig.time_s, rig.open_streams(5000.0, 0.0)
+            (0.0, ('sensors', 'actuators'))
+        """
+        if self._closed:
+            raise LabrigError(f"rig {self.name!r} is closed")
+        if self._traffic_log is not None:  # a run begun by hand and never ended
+            self._traffic_log = None
+            self.amplifier.stop_traffic_log()
+        self._stream_names.clear()
+        self.time_s = 0.0
+        self.clamped_samples = 0
+        self.events = []
+        fmt = getattr(self.amplifier, "log_format", None)
+        if run_path is not None and fmt:
+            self._traffic_log = Path(self.amplifier.log_traffic(run_path, fmt))
+
+    def end_run(self) -> Path | None:
+        """End the run begun by :meth:`begin_run`: record an amplifier fault reported since the
+        last safety check, stop the traffic log and record its file name as a
+        ``"can_traffic_log"`` event. Returns the log's path (``None`` without a log). Runs after
+        the outputs were zeroed, so the log holds the final disable; never raises for the log.
+
+        Example:
+            >>> with Rig.open("beam") as rig:  # the simulated amplifier keeps no CAN log
+            ...     rig.begin_run(); rig.end_run() is None
+            True
+        """
+        for message in self._take_amplifier_faults():
+            self.event("amplifier_fault", message + " (after the run's last safety check)")
+        path, self._traffic_log = self._traffic_log, None
+        if path is None:
+            return None
+        error = ""
+        try:
+            self.amplifier.stop_traffic_log()
+        except Exception as exc:  # the run file still has to say where the log is
+            error = f"; stopping it failed: {type(exc).__name__}: {exc}"
+        log = getattr(self.amplifier, "last_traffic_log", None)
+        frames = getattr(log, "frames", None) if getattr(log, "path", None) == path else None
+        count = "" if frames is None else f", {frames} frames"
+        failed = getattr(log, "error", None)
+        if failed is not None:
+            error += f"; the writer failed: {failed}"
+        self.event("can_traffic_log", f"CAN bus traffic of the run in {path.name} "
+                                      f"({path.suffix.lstrip('.')}{count}){error}")
+        return path
 
     # -- model ---------------------------------------------------------------------------------
     @property
@@ -309,15 +397,38 @@ class Rig:
 
     def check_safety(self, reader: Any, t: float | None = None) -> None:
         """Stop the run (outputs zero, amplifiers off) and raise SafetyError on an over-range or
-        an amplifier fault."""
+        an amplifier fault (in its status, or reported by its ``on_fault`` hook)."""
         over = np.asarray(reader.over_range, dtype=bool)
         if over.any():
             names = [reader.channels[i] for i in np.flatnonzero(over)]
             self._trip("over_range", f"sensor over-range on {', '.join(names)}", t)
+        self._trip_on_reported_faults(t)
         status = self.amplifier.status()
         if not status.ok:
+            if self._amplifier_faults is not None:
+                # The driver reports the fault once its fail-safe disable is done; a faulted
+                # amplifier's disable() waits for that, so the report names what happened.
+                self.safe_stop()
+                self._trip_on_reported_faults(t)
             bad = [f"{self.actuators[i]}: {f!r}" for i, f in enumerate(status.faults) if f]
             self._trip("amplifier_fault", f"amplifier fault ({'; '.join(bad)})", t)
+
+    def _take_amplifier_faults(self) -> list[str]:
+        """Sentences for the fault events the amplifier reported since the last call."""
+        messages = []
+        while self._amplifier_faults:
+            ev = self._amplifier_faults.popleft()
+            where = "the whole amplifier" if ev.channel is None else f"channel {ev.channel}"
+            ack = ("the amplifier acknowledged the disable" if ev.disable_acknowledged else
+                   "the disable was not acknowledged: the amplifier's watchdog turns it off")
+            messages.append(f"amplifier fault {fault_names(ev.fault)} on {where}: "
+                            f"{ev.message}; {ack}")
+        return messages
+
+    def _trip_on_reported_faults(self, t: float | None) -> None:
+        messages = self._take_amplifier_faults() if self._amplifier_faults else []
+        if messages:
+            self._trip("amplifier_fault", "; ".join(messages), t)
 
     def _trip(self, kind: str, message: str, t: float | None) -> None:
         self.safe_stop()
@@ -357,6 +468,8 @@ class Rig:
             self.daq.start()
         except DriverError as exc:
             self.safe_stop()
+            for message in self._take_amplifier_faults():
+                self.event("amplifier_fault", message)
             raise LabrigError(f"rig {self.name!r}: {exc}") from exc
         except BaseException:
             self.safe_stop()

@@ -1,11 +1,15 @@
 """``labrig show RUN``: one run's metadata, streams (shapes and per-channel summary), events and
-results. RUN is a run file, a run folder, or a run id (or its unique prefix) in the folder of runs.
-Works on a live run (the file is opened in SWMR read mode)."""
+results, and the summary of the run's CAN bus traffic log when one lies next to the run file
+(``run.can.blf`` or ``run.can.asc``: frames per identifier, error frames, bus load). RUN is a run
+file, a run folder, or a run id (or its unique prefix) in the folder of runs; a ``*.can.blf`` /
+``*.can.asc`` file is summarised on its own. Works on a live run (the file is opened in SWMR read
+mode)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +20,10 @@ from labrig.errors import LabrigError
 from labrig.store import RunFile, Stream, iter_run_files, open_run
 
 SUMMARY_ROWS = 1 << 20
+#: Traffic-log formats, in the order they are looked for next to a run file.
+TRAFFIC_FORMATS = ("blf", "asc")
+#: The bitrate assumed for a log's bus load when neither --bitrate nor the calibration gives one.
+DEFAULT_BITRATE_BPS = 1_000_000
 
 
 def resolve_run(run: str, folder: str | Path = DEFAULT_FOLDER) -> Path:
@@ -151,10 +159,86 @@ def describe(run: RunFile, max_events: int = 50) -> str:
     return "\n".join(lines)
 
 
+def is_traffic_log(path: str | Path) -> bool:
+    """Whether ``path`` names a CAN traffic log (``*.can.blf`` or ``*.can.asc``).
+
+    Example:
+        >>> is_traffic_log("runs/r1/run.can.blf"), is_traffic_log("runs/r1/run.h5")
+        (True, False)
+    """
+    return any(Path(path).name.lower().endswith(f".can.{fmt}") for fmt in TRAFFIC_FORMATS)
+
+
+def traffic_logs(run_path: str | Path) -> list[Path]:
+    """The CAN traffic logs lying next to a run file (``run.h5`` -> ``run.can.blf``, ...)."""
+    run_path = Path(run_path)
+    found = [run_path.with_name(f"{run_path.stem}.can.{fmt}") for fmt in TRAFFIC_FORMATS]
+    return [p for p in found if p.is_file()]
+
+
+def calibration_bitrate(calibration_text: str) -> int | None:
+    """The CAN bitrate (bit/s) a calibration's ``[amplifier.canamp] bitrate`` sets, if any.
+
+    Example:
+        >>> calibration_bitrate('[amplifier.canamp]\nbitrate = 500000\n')
+        500000
+    """
+    try:
+        table = tomllib.loads(calibration_text)
+    except tomllib.TOMLDecodeError:
+        return None
+    canamp = table.get("amplifier", {}).get("canamp", {})
+    value = canamp.get("bitrate") if isinstance(canamp, dict) else None
+    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else None
+
+
+def traffic_text(path: Path, bitrate_bps: float) -> str:
+    """The traffic summary ``labrig show`` prints for one log (``bitrate_bps`` for the bus load);
+    a log that cannot be read raises LabrigError naming it."""
+    from drivers.canamp.traffic import show
+
+    try:
+        return show(path, bitrate_bps=bitrate_bps)
+    except Exception as exc:  # any reader failure (struct, parse, OS errors) means unreadable
+        raise LabrigError(f"{path}: cannot be read as a CAN traffic log "
+                          f"({type(exc).__name__}: {exc})") from None
+
+
+def _bitrate(args: argparse.Namespace, calibration_text: str) -> float:
+    if args.bitrate is not None:
+        if not args.bitrate > 0:
+            raise LabrigError(f"--bitrate must be a positive number of bit/s, got {args.bitrate}")
+        return float(args.bitrate)
+    return float(calibration_bitrate(calibration_text) or DEFAULT_BITRATE_BPS)
+
+
+def _show_log(args: argparse.Namespace, path: Path) -> int:
+    if not path.is_file():
+        raise LabrigError(f"{path}: no such CAN traffic log")
+    calibration = ""
+    run_file = path.with_name(path.name[: path.name.lower().rfind(".can.")] + ".h5")
+    if args.bitrate is None and run_file.is_file():
+        with open_run(run_file) as run:
+            calibration = str(run.metadata.get("calibration") or "")
+    print(traffic_text(path, _bitrate(args, calibration)))
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
+    if is_traffic_log(args.run):
+        return _show_log(args, Path(args.run))
     path = resolve_run(args.run, args.folder)
     with open_run(path) as run:
         print(describe(run, max_events=args.events))
+        calibration = str(run.metadata.get("calibration") or "")
+    logs = traffic_logs(path)
+    if logs:
+        bitrate = _bitrate(args, calibration)
+        for log in logs:
+            try:
+                print(traffic_text(log, bitrate))
+            except LabrigError as exc:  # e.g. a live run's log, complete only at the run's end
+                print(exc)
     return 0
 
 
@@ -163,12 +247,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "show", help="print one run's metadata, streams, events and results",
         description="Print a run's metadata, its streams (shape, rate and a per-channel "
                     "mean/RMS/min/max), its events and its results (models, controllers, "
-                    "metrics, arrays). RUN is a run file, a run folder, or a run id (or its "
-                    "unique prefix) in the folder of runs. A live run can be shown while it "
-                    "is being written.")
-    parser.add_argument("run", help="run file, run folder or run id")
+                    "metrics, arrays), then the summary of its CAN bus traffic log (frames per "
+                    "identifier, error frames, bus load) when one lies next to the run file. "
+                    "RUN is a run file, a run folder, or a run id (or its unique prefix) in the "
+                    "folder of runs, or a *.can.blf / *.can.asc log to summarise on its own. A "
+                    "live run can be shown while it is being written.")
+    parser.add_argument("run", help="run file, run folder, run id or CAN traffic log")
     parser.add_argument("--folder", default=DEFAULT_FOLDER,
                         help="folder of runs to look the id up in (default: %(default)s)")
     parser.add_argument("--events", type=int, default=50, metavar="N",
                         help="show at most the last N events (default: %(default)s)")
+    parser.add_argument("--bitrate", type=float, default=None, metavar="BPS",
+                        help="the CAN bus bitrate for the traffic log's bus load, bit/s "
+                             "(default: the run's calibration, [amplifier.canamp] bitrate, else "
+                             f"{DEFAULT_BITRATE_BPS})")
     parser.set_defaults(func=main)
