@@ -20,6 +20,15 @@ seeded generator) are independent; they run in parallel through a ``concurrent.f
 (a ``ProcessPoolExecutor`` by default; a Dask ``client.get_executor()`` works too) and the best
 result is kept. The returned ``gamma`` is recomputed with :func:`hinfnorm` on the closed loop.
 
+On a cluster (or a local one), pass any ``concurrent.futures`` executor; with Dask (tested in
+``tests/test_synthesis_optimizer.py``)::
+
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=2, processes=True) as cluster, Client(cluster) as client:
+        res = hinfstruct(P, law, nmeas, ncon, seed=0, executor=client.get_executor())
+
+gives the same result as the default process pool for the same seed.
+
 Example::
 
     >>> import control, numpy as np
@@ -96,7 +105,7 @@ class Options:
     sample_radii: tuple[float, ...] = (1e-4, 1e-5, 1e-6)
     sampling_iterations: int = 10
     peak_rtol: float = 1e-4
-    norm_tol: float = 1e-10
+    norm_tol: float = 1e-8
 
 
 @dataclass
@@ -224,13 +233,21 @@ class Objective:
         self.discrete = parts.dt != 0
         self.omega_hint: float | None = None
         self.peaks: list[float] = []
+        self.active_omegas: list[float] = []
         self.evaluations = 0
 
     def close(self, theta: np.ndarray) -> ClosedLoop | None:
-        try:
-            return self.net.close(controller_gain(*self.controller.matrices(theta)))
-        except ValueError:
-            return None
+        """The closed loop at ``theta``; None when it is not well posed or not finite (a line
+        search can try huge steps, e.g. ``exp`` of a log-frequency parameter overflowing)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            Kt = controller_gain(*self.controller.matrices(theta))
+            if not np.all(np.isfinite(Kt)):
+                return None
+            try:
+                cl = self.net.close(Kt)
+            except ValueError:
+                return None
+        return cl if np.all(np.isfinite(cl.Acl)) else None
 
     def _theta_gradient(self, theta: np.ndarray, GK: np.ndarray) -> np.ndarray:
         dK = controller_gain_derivatives(self.controller, theta)
@@ -329,7 +346,7 @@ class Objective:
         """Gradients of every peak within ``peak_rtol`` of gamma (each remembered peak frequency is
         refined locally) and of every top singular value within ``peak_rtol`` of the largest.
         The active peak frequencies are left in ``active_omegas``."""
-        self.active_omegas: list[float] = []
+        self.active_omegas = []
         cl = self.close(theta)
         if cl is None:
             return []

@@ -20,10 +20,19 @@ Worked example, the lab's plate laws (25 collocated patches, centre patch 13)::
     >>> sorted(grid_graph(5, 5)[12])                              # patch 13's neighbours (0-based)
     [7, 11, 13, 17]
 
-With a plant ``G`` (inputs ``act01..act25``, outputs ``sen01..sen25``) the design is then::
+With a plant ``G`` (inputs ``act01..act25`` and a disturbance force ``f``, outputs
+``sen01..sen25``) the design is then::
 
-    P = augmented_plant(G, weights={"sen13": performance_weight()})      # labrig.synthesis.weights
-    result = hinfstruct(P, dist, nmeas=25, ncon=25, seed=0)
+    from labrig.synthesis import augmented_plant, hinfstruct, performance_weight
+    aug = augmented_plant(
+        G,
+        controls=[f"act{i:02d}" for i in range(1, 26)],
+        measurements=[f"sen{i:02d}" for i in range(1, 26)],
+        disturbances=["f"],
+        performance={"sen13": performance_weight()},           # Wp = 512 (s+1)^3/(s+8)^3
+    )
+    result = hinfstruct(aug.P, dist, aug.nmeas, aug.ncon, seed=0)
+    result.values()["p1"], result.values()["fc"]              # one value per node (relaxed)
 """
 
 from __future__ import annotations

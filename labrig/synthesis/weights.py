@@ -102,7 +102,7 @@ def _as_siso(W: control.StateSpace | control.TransferFunction | float, dt: float
         raise ValueError("each weight must be single-input single-output")
     if (sysw.dt or 0) != (dt or 0) and sysw.nstates:
         raise ValueError("the weights must have the plant's sampling period")
-    return (np.asarray(M, dtype=float) for M in (sysw.A, sysw.B, sysw.C, sysw.D))
+    return tuple(np.asarray(M, dtype=float) for M in (sysw.A, sysw.B, sysw.C, sysw.D))
 
 
 class AugmentedPlant(NamedTuple):
