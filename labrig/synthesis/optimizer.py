@@ -105,7 +105,7 @@ class Options:
     sample_radii: tuple[float, ...] = (1e-4, 1e-5, 1e-6)
     sampling_iterations: int = 10
     peak_rtol: float = 1e-4
-    norm_tol: float = 1e-8
+    norm_tol: float = 1e-10
 
 
 @dataclass
