@@ -202,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         if expected is not None and expected.size and m.damping_ratio < 1.0:
             j = int(np.argmin(np.abs(expected - m.frequency_hz)))
             err = 100 * (m.frequency_hz - expected[j]) / expected[j]
-            row += f"  {expected[j]:12.3f}  {err:8.3f}"
+            if abs(err) < 5.0:  # farther away it is another mode (or one outside the band)
+                row += f"  {expected[j]:12.3f}  {err:8.3f}"
         print(row)
     print(f"  model: {ref}")
     if args.model_file:
