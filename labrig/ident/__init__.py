@@ -2,12 +2,17 @@
 
 Typical use (MATLAB's ``n4sid`` / ``ssest`` / ``compare`` / ``resid``)::
 
+    import labrig
     from labrig import ident
     data = ident.IdData.from_run(labrig.open_run("run.h5")).detrend()
     est, val = data.split(0.5)
-    model = ident.pem(est, 14, focus="simulation")
-    ident.compare(model, val).fit_percent
-    ident.residual_test(model, val).passed
+    model = ident.pem(est, 14)                  # innovations form, prediction focus
+    ident.compare(model, val).fit_percent       # x0 estimated on val
+    ident.residual_test(model, val).passed      # 99 % whiteness / independence tests
+    model.modal_table()                         # frequency (Hz), damping ratio per mode
+
+``labrig.ident.pem`` names the function; reach the module with
+``importlib.import_module("labrig.ident.pem")``.
 """
 
 from labrig.ident.data import IdData
@@ -22,19 +27,38 @@ from labrig.ident.signals import (
     prbs,
     schroeder_phases,
 )
-from labrig.ident.subspace import SubspaceResult, choose_order, n4sid
+from labrig.ident.subspace import SubspaceResult, add_innovations_gain, choose_order, n4sid
+from labrig.ident.validation import (
+    CompareResult,
+    FrequencyCheck,
+    ResidualTest,
+    compare,
+    fit_percent,
+    frequency_check,
+    frequency_response,
+    predict,
+    residual_test,
+)
 
 __all__ = [
+    "CompareResult",
     "Excitation",
+    "FrequencyCheck",
     "IdData",
     "Mode",
     "PemResult",
+    "ResidualTest",
     "SubspaceResult",
+    "add_innovations_gain",
     "check_limits",
     "chirp",
     "choose_order",
+    "compare",
     "crest_factor",
     "d2c",
+    "fit_percent",
+    "frequency_check",
+    "frequency_response",
     "initial_estimate",
     "modal_statespace",
     "modal_table",
@@ -42,5 +66,7 @@ __all__ = [
     "n4sid",
     "pem",
     "prbs",
+    "predict",
+    "residual_test",
     "schroeder_phases",
 ]
