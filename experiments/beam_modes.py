@@ -11,18 +11,31 @@ log magnitude (Smith 2011, "Spectral Audio Signal Processing", quadratic interpo
 peaks) and its damping estimated from the half-power width. The table compares them with the
 natural frequencies of the simulated plant (on hardware, of a model given by --model).
 
-Run: ``labrig run beam-modes [--period S] [--periods N] [--figure modes.png]``.
+The run is recorded by :class:`labrig.experiment.Experiment` in ``<out>/<run id>/``: the parameters,
+the streams, the resonance table (``/results/arrays/resonances``: measured Hz, damping ratio, model
+Hz, error %), the FRF, the model's modes, metrics (headline: the number of modes found) and the
+figure ``modes.png`` next to the run file.
+
+Run: ``labrig run beam-modes [--period S] [--periods N] [--out runs] [--live save|spawn|serve|off]
+[--figure copy.png]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
 import scipy.signal
 
+from labrig.experiment import Experiment
+from labrig.live import LIVE_MODES
 from labrig.rig import Rig
+
+#: The figure's file name in the run folder.
+FIGURE = "modes.png"
 
 
 def resonances(freq_hz: np.ndarray, frf: np.ndarray, band_hz: tuple[float, float],
@@ -108,50 +121,103 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--f1", type=float, default=800.0, help="end frequency, Hz (800)")
     parser.add_argument("--model", default=None,
                         help="model file to compare with on hardware (file.h5 or file.h5:/group)")
-    parser.add_argument("--figure", default=None, help="write the FRF with the peaks to this PNG")
+    parser.add_argument("--figure", default=None,
+                        help=f"also write the figure (always in the run folder as {FIGURE}) "
+                             "to this PNG")
+    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
+    parser.add_argument("--live", default="save", choices=LIVE_MODES,
+                        help="live view: save run.rrd (default), spawn, serve or off")
     args = parser.parse_args(argv)
     if not (0 < args.f0 < args.f1) or args.period <= 0 or args.periods < 2:
         parser.error("need 0 < --f0 < --f1, --period > 0 and --periods >= 2")
+    model = None
+    if args.model:
+        from labrig.modelfile import load_statespace
+
+        model = load_statespace(args.model)  # a bad reference fails before a run file exists
 
     with Rig.open(args.rig, backend=args.backend) as rig:
         rate = rig.sample_rate_hz
         if args.f1 >= rate / 2:
             parser.error(f"--f1 must stay below the Nyquist frequency {rate / 2:g} Hz")
         period = int(round(args.period * rate))
+        band = (args.f0 * 1.5, args.f1 / 1.5)
+        plant_source = rig.calibration.plant.source if rig.plant is not None else "hardware"
+        params = {"period_s": args.period, "periods": args.periods, "amplitude_v": args.amplitude,
+                  "f0_hz": args.f0, "f1_hz": args.f1, "band_hz": list(band),
+                  "sample_rate_hz": rate, "actuator": "act2", "sensor": "sensor",
+                  "plant_source": plant_source, "model": args.model or ""}
         t = np.arange(period) / rate
         one = args.amplitude * scipy.signal.chirp(t, args.f0, t[-1], args.f1, method="logarithmic")
-        acq = rig.acquire(n_samples=period * args.periods,
-                          excitation={"act2": np.tile(one, args.periods)}, progress=_progress)
-        plant = rig.measured_plant
-    print(file=sys.stderr)
-    if args.model:
-        from labrig.modelfile import load_statespace
-
-        plant = load_statespace(args.model)
-
-    f, frf = periodic_frf(acq.actuator("act2"), acq.sensor("sensor"), period, rate)
-    band = (args.f0 * 1.5, args.f1 / 1.5)
-    found = resonances(f, frf, band)
-    expected = model_modes(plant, band) if plant is not None else np.array([])
+        with Experiment("beam-modes", rig=rig, params=params, out=args.out,
+                        live=args.live) as run:
+            acq = rig.acquire(n_samples=period * args.periods,
+                              excitation={"act2": np.tile(one, args.periods)},
+                              progress=_progress)
+            print(file=sys.stderr)
+            plant = model if model is not None else rig.measured_plant
+            f, frf = periodic_frf(acq.actuator("act2"), acq.sensor("sensor"), period, rate)
+            found = resonances(f, frf, band)
+            expected = model_modes(plant, band) if plant is not None else np.array([])
+            table, missed = mode_table(found, expected)
+            _record(run, f, frf, table, missed, expected)
+            _figure(run.folder / FIGURE, f, frf, table[:, 0], expected, band)
+            if args.figure:
+                shutil.copyfile(run.folder / FIGURE, args.figure)
 
     print(f"beam-modes: periodic chirp {args.f0:g}-{args.f1:g} Hz, {args.amplitude:g} V on act2, "
           f"{args.periods} x {args.period:g} s at {rate:g} Hz; resolution {f[1] - f[0]:.3f} Hz")
     print(f"{'mode':>4}  {'measured Hz':>12}  {'damping %':>9}  {'model Hz':>10}  {'error %':>8}")
-    for i, (fm, zeta) in enumerate(found, 1):
-        if expected.size:
-            j = int(np.argmin(np.abs(expected - fm)))
-            err = 100 * (fm - expected[j]) / expected[j]
-            print(f"{i:>4}  {fm:12.3f}  {100 * zeta:9.2f}  {expected[j]:10.3f}  {err:8.2f}")
-        else:
+    for i, (fm, zeta, fe, err) in enumerate(table, 1):
+        if np.isnan(fe):
             print(f"{i:>4}  {fm:12.3f}  {100 * zeta:9.2f}  {'-':>10}  {'-':>8}")
-    peaks = np.array([fm for fm, _ in found])
-    for fe in expected:
-        if not peaks.size or np.min(np.abs(peaks - fe)) > 0.02 * fe:
-            print(f"   -  {'not found':>12}  {'-':>9}  {fe:10.3f}  {'-':>8}")
-    if args.figure:
-        _figure(args.figure, f, frf, peaks, expected, band)
-        print(f"figure: {args.figure}")
+        else:
+            print(f"{i:>4}  {fm:12.3f}  {100 * zeta:9.2f}  {fe:10.3f}  {err:8.2f}")
+    for fe in missed:
+        print(f"   -  {'not found':>12}  {'-':>9}  {fe:10.3f}  {'-':>8}")
+    print(f"run {run.id}: {run.path}")
+    print(f"figure: {run.folder / FIGURE}" + (f" (and {args.figure})" if args.figure else ""))
     return 0
+
+
+def mode_table(found: list[tuple[float, float]], expected: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The resonances against the model: rows ``(measured_hz, damping_ratio, model_hz,
+    error_percent)``, shape ``(found, 4)`` (nan model columns without a model), and the model
+    frequencies no resonance lies within 2 % of, shape ``(missed,)``.
+
+    Example:
+        >>> rows, missed = mode_table([(10.1, 0.01)], np.array([10.0, 50.0]))
+        >>> rows.round(2).tolist(), missed.tolist()
+        ([[10.1, 0.01, 10.0, 1.0]], [50.0])
+    """
+    rows = np.full((len(found), 4), np.nan)
+    for i, (fm, zeta) in enumerate(found):
+        rows[i, :2] = fm, zeta
+        if expected.size:
+            fe = expected[int(np.argmin(np.abs(expected - fm)))]
+            rows[i, 2:] = fe, 100 * (fm - fe) / fe
+    peaks = rows[:, 0]
+    missed = [fe for fe in expected if not peaks.size or np.min(np.abs(peaks - fe)) > 0.02 * fe]
+    return rows, np.array(missed, dtype=float)
+
+
+def _record(run: Experiment, f: np.ndarray, frf: np.ndarray, table: np.ndarray,
+            missed: np.ndarray, expected: np.ndarray) -> None:
+    """The results in the run file: the resonance table, the FRF, the model modes, metrics."""
+    run.save_array("resonances", table,
+                   columns=["measured_hz", "damping_ratio", "model_hz", "error_percent"],
+                   units=["Hz", "1", "Hz", "%"])
+    run.save_array("frf_frequencies_hz", f, unit="Hz")
+    run.save_array("frf", frf, unit="V/V", description="sensor / act2, complex")
+    run.save_array("model_modes_hz", expected, unit="Hz")
+    run.save_array("model_modes_missed_hz", missed, unit="Hz")
+    run.metric("resolution_hz", float(f[1] - f[0]), "Hz")
+    run.metric("modes_missed", int(missed.size), "1")
+    if expected.size and table.size:
+        run.metric("max_abs_error_percent", float(np.nanmax(np.abs(table[:, 3]))), "%")
+    run.event("resonances", ", ".join(f"{fm:.3f} Hz" for fm in table[:, 0]) or "none found")
+    run.headline("modes_found", int(table.shape[0]), "1")
 
 
 def _progress(done: int, total: int) -> None:
@@ -161,7 +227,7 @@ def _progress(done: int, total: int) -> None:
         print(f"\rbeam-modes: acquiring {percent:3d}%", end="", file=sys.stderr, flush=True)
 
 
-def _figure(path: str, f: np.ndarray, frf: np.ndarray, found: np.ndarray, expected: np.ndarray,
+def _figure(path: Path, f: np.ndarray, frf: np.ndarray, found: np.ndarray, expected: np.ndarray,
             band: tuple[float, float]) -> None:
     import matplotlib
 
