@@ -5,6 +5,7 @@ run is logged next to its run file and summarised by ``labrig show``."""
 from __future__ import annotations
 
 import can
+import control
 import h5py
 import numpy as np
 import pytest
@@ -14,8 +15,10 @@ from test_canamp_rig import canamp_calibration
 from drivers.canamp.protocol import decode_any
 from drivers.canamp.traffic import summarise
 from labrig.cli import main
-from labrig.errors import SafetyError
+from labrig.controllers import StateSpaceController
+from labrig.errors import LabrigError, SafetyError
 from labrig.experiment import Experiment
+from labrig.loop import run_loop
 from labrig.rig import Rig
 from labrig.store import open_run
 
@@ -78,6 +81,36 @@ def test_a_node_fault_during_an_experiment_is_recorded_and_stops_it_fail_safe(tm
         assert kinds.index("amplifier_fault") < kinds.index("safe_stop")
         n = recorded.streams["sensors"].n_samples
         assert 500 <= n < 2500  # the run stopped within a few blocks of the fault
+
+
+def test_a_node_fault_during_a_control_loop_stops_it_and_the_next_run_is_refused(tmp_path):
+    k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000, inputs=["sensor"],
+                                        outputs=["act1"]))
+    with Rig.open(canamp_calibration(tmp_path)) as rig:
+        amp, stage = rig.amplifier, rig.daq.power_stage
+
+        def fault_at_100_ms(done: int, total: int) -> None:
+            if done == 500:
+                amp.sim_node.raise_fault(0, over_temperature=True)  # act1, the control patch
+
+        with pytest.raises(SafetyError, match="over-temperature on channel act1"):
+            with Experiment("loop", rig=rig, out=tmp_path / "runs", live="off") as run:
+                run_loop(rig, k, 1.0, paced=True, block_s=0.02, progress=fault_at_100_ms,
+                         excitation={"act2": np.full(5000, 10.0)})
+        assert not amp.sim_node.enabled.any() and np.all(stage.output_v == 0.0)
+        # the driver stays tripped: the next run fails at the start, the amplifier still off
+        with pytest.raises(LabrigError, match="over-temperature"):
+            with Experiment("again", rig=rig, out=tmp_path / "runs", live="off") as again:
+                rig.acquire(0.1)
+        assert not amp.sim_node.enabled.any() and not stage.enabled.any()
+    with open_run(run.path) as recorded:
+        assert recorded.status == "failed" and "SafetyError" in recorded.metadata["error"]
+        (fault,) = [e for e in recorded.events if e.kind == "amplifier_fault"]
+        assert "acknowledged the disable" in fault.message and 0.1 <= fault.t < 0.5
+        assert "controller_on" in [e.kind for e in recorded.events]
+    with open_run(again.path) as recorded:
+        assert recorded.status == "failed" and "over-temperature" in recorded.metadata["error"]
+        assert "sensors" in recorded.streams and recorded.streams["sensors"].n_samples == 0
 
 
 @pytest.mark.parametrize("fmt", ["blf", "asc"])
