@@ -180,7 +180,7 @@ def calibration_bitrate(calibration_text: str) -> int | None:
     """The CAN bitrate (bit/s) a calibration's ``[amplifier.canamp] bitrate`` sets, if any.
 
     Example:
-        >>> calibration_bitrate('[amplifier.canamp]\nbitrate = 500000\n')
+        >>> calibration_bitrate('[amplifier.canamp]\\nbitrate = 500000')
         500000
     """
     try:
