@@ -102,6 +102,8 @@ def labrig_rows(est: IdData, val: IdData, horizon: int):
 
 def table(title: str, rows, t_ref: float, fit_ref: float) -> None:
     print(title)
+    if not np.isfinite(fit_ref):
+        print("  (the anchor's model is unstable: its simulated output diverges, fit -inf)")
     print(f"  {'method':28s} {'time s':>8s} {'x anchor':>9s} {'fit %':>8s} {'fit - anchor':>13s} "
           f"{'max |df| %':>11s}")
     for name, t, fit, df in rows:
