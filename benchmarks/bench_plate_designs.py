@@ -10,6 +10,8 @@ the controls and the 25 sensors the measurements. Laws, ``k(s) = p s / (s + fc)`
 - distributed uniform / relaxed: ``u_i = -p_i1 k_i(s) y_i - sum_{j in E(i)} p_i2 k_i(s) y_j`` on
   the 4-neighbour grid.
 
+Each relaxed design also starts from its tuned uniform law (``from_uniform``).
+
 Prints the run time, gamma and its ratio to the open-loop norm for each law, and the time as a
 multiple of an anchor measured in the same run: 100 SLICOT AB13DD evaluations of the open-loop
 w -> z. Run: ``python benchmarks/bench_plate_designs.py [starts]`` (default 2 random starts).
@@ -71,9 +73,15 @@ def main(starts: int) -> None:
           f"{starts} random starts + default start")
     print(f"{'law':24s} {'params':>6s} {'gamma':>10s} {'gamma/open':>10s} {'time s':>8s} "
           f"{'time/anchor':>11s}")
+    uniform = {}
     for name, law in laws.items():
+        kind = name.split()[0]
+        # a relaxed design also starts from the tuned uniform law of the same kind
+        initial = [law.from_uniform(uniform[kind])] if kind in uniform else None
         t0 = time.perf_counter()
-        res = hinfstruct(aug.P, law, aug.nmeas, aug.ncon, starts=starts, seed=0)
+        res = hinfstruct(aug.P, law, aug.nmeas, aug.ncon, starts=starts, seed=0, initial=initial)
+        if law.uniform:
+            uniform[kind] = res.params
         elapsed = time.perf_counter() - t0
         print(f"{name:24s} {law.n_params:6d} {res.gamma:10.5g} {res.gamma / gamma_ol:10.4f} "
               f"{elapsed:8.2f} {elapsed / anchor:11.1f}", flush=True)

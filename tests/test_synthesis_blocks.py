@@ -180,6 +180,7 @@ def test_decentralized_sparsity_and_sharing():
     np.testing.assert_allclose(-np.diag(relaxed.matrices(theta_r)[3]), np.arange(1, n + 1))
     # the uniform law equals the relaxed one with equal node parameters
     same = relaxed.pack(p=[2.0] * n, fc=[10.0] * n)
+    np.testing.assert_allclose(relaxed.from_uniform(theta), same)
     for M1, M2 in zip(law.matrices(theta), relaxed.matrices(same), strict=True):
         np.testing.assert_allclose(M1, M2)
 

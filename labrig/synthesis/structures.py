@@ -106,6 +106,17 @@ class _NodeComposition(Tunable):
     def _param_index(self, node: int, k: int) -> int:
         return k if self.uniform else node * self.n_node_params + k
 
+    def from_uniform(self, theta_uniform: np.ndarray) -> np.ndarray:
+        """Parameters of this structure equal to a uniform law's ``theta_uniform`` at every node:
+        the natural start of a relaxed design (``hinfstruct(..., initial=...)``), which then
+        cannot end above the uniform level."""
+        theta_uniform = np.asarray(theta_uniform, dtype=float).ravel()
+        if theta_uniform.shape != (self.n_node_params,):
+            raise ValueError(
+                f"theta_uniform must have {self.n_node_params} parameters, got {theta_uniform.size}"
+            )
+        return theta_uniform.copy() if self.uniform else np.tile(theta_uniform, self.n_nodes)
+
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
         count = 1 if self.uniform else self.n_nodes
         return np.concatenate([self._node_initial(rng) for _ in range(count)])
