@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import scipy.signal
 
+from labrig.errors import LabrigError
 from labrig.experiment import Experiment
 from labrig.live import LIVE_MODES
 from labrig.rig import Rig
@@ -137,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         model = load_statespace(args.model)  # a bad reference fails before a run file exists
 
     with Rig.open(args.rig, backend=args.backend) as rig:
+        if "act2" not in rig.actuators or "sensor" not in rig.sensors:
+            raise LabrigError(f"{rig.calibration_path}: rig {rig.name!r} has no actuator 'act2' "
+                              "or no sensor 'sensor' (beam-modes drives act2, reads sensor)")
         rate = rig.sample_rate_hz
         if args.f1 >= rate / 2:
             parser.error(f"--f1 must stay below the Nyquist frequency {rate / 2:g} Hz")

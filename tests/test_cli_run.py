@@ -79,3 +79,11 @@ def test_beam_modes_finds_the_plant_resonances_and_records_the_run(tmp_path, cap
         assert results.metrics["modes_missed"].value == 0
         assert run.headline[0] == "modes_found"
         assert "resonances" in [e.kind for e in run.events]
+
+
+def test_beam_modes_refuses_a_rig_without_act2_and_sensor_before_recording(tmp_path,
+                                                                           capsys) -> None:
+    out = tmp_path / "runs"
+    assert main(["run", "beam-modes", "--rig", "plate", "--out", str(out), "--live", "off"]) == 2
+    assert "has no actuator 'act2' or no sensor 'sensor'" in capsys.readouterr().err
+    assert not out.exists()
