@@ -2,7 +2,8 @@
 
 The public API (everything importable from ``labrig.synthesis``)::
 
-    hinfnorm, peak_singular_vectors                   H-infinity norm and peak singular vectors
+    hinfnorm, peak_singular_vectors, freqresp, FrequencyResponse
+                                                      H-infinity norm, peak vectors, responses
     StaticGain, LocalBlock, StateSpaceBlock, Tunable   tunable blocks
     Decentralized, Distributed, grid_graph            decentralized / distributed compositions
     weight, performance_weight, select_outputs, augmented_plant, AugmentedPlant
@@ -21,7 +22,7 @@ Example (a static output feedback on a first-order plant)::
 """
 
 from labrig.synthesis.blocks import LocalBlock, StateSpaceBlock, StaticGain, Tunable
-from labrig.synthesis.hinfnorm import hinfnorm, peak_singular_vectors
+from labrig.synthesis.hinfnorm import FrequencyResponse, freqresp, hinfnorm, peak_singular_vectors
 from labrig.synthesis.lft import (
     closed_loop_derivatives,
     closed_loop_matrices,
@@ -49,6 +50,7 @@ __all__ = [
     "AugmentedPlant",
     "Decentralized",
     "Distributed",
+    "FrequencyResponse",
     "HinfstructResult",
     "LocalBlock",
     "NoStabilizingControllerError",
@@ -61,6 +63,7 @@ __all__ = [
     "augmented_plant",
     "closed_loop_derivatives",
     "closed_loop_matrices",
+    "freqresp",
     "grid_graph",
     "hinfnorm",
     "hinfstruct",
