@@ -1,0 +1,647 @@
+"""Plate controller comparison: four structured H-infinity laws on the 25 collocated patch pairs,
+against the open loop and the full-order bound, then run in closed loop on the (simulated) rig.
+
+The laws (``labrig.synthesis``), node i = patch i, neighbours of the 5 x 5 grid:
+
+- decentralized uniform:  ``u_i = -p s/(s+fc) y_i``, one (p, fc) for all 25 nodes (2 parameters);
+- decentralized relaxed:  ``(p_i, fc_i)`` per node (50);
+- distributed uniform:    ``u_i = -s/(s+fc) (p1 y_i + p2 sum_{j in E(i)} y_j)`` (3);
+- distributed relaxed:    ``(p1_i, p2_i, fc_i)`` per node (75).
+
+Each is tuned by ``hinfstruct`` (nonsmooth BFGS with gradient sampling over several starts, the
+HIFOO approach) on the generalised plant below; a relaxed law starts from its uniform optimum (a
+point of the relaxed parameter space), so it can only improve on it, and the distributed uniform
+law starts from the decentralized uniform one with ``p2 = 0``.
+
+Generalised plant ``P`` (inputs ``[w; u]``, outputs ``[z; y]``), ``labrig.synthesis.
+augmented_plant`` on the design model ``G_d(s) = G(s) D(s)``:
+
+- ``G``: the plate FEM of the calibration (``[plant.*]`` tables), its first ``DESIGN_MODES`` modes
+  with the static correction; the simulated rig runs the same FEM with all of its modes
+  (``[plant.reduction] n_modes``), so the higher modes are spillover the design does not see;
+- ``D(s)``: a first-order Pade approximation of the loop's latency on every actuator, ``1.5``
+  samples (one sample of computation, as ``labrig.loop`` has, plus half a sample of zero-order
+  hold). It matters: each sensor sees its own actuator through the static strain coupling
+  (``D_ii ~ 0.19 V/V``), and with one sample of delay a high-frequency loop gain ``p D_ii`` above 1
+  is unstable; without ``D(s)`` the optimizer would pick exactly such gains;
+- ``w``: the disturbance voltage on patch ``DISTURBANCE`` (added to that patch's command, as the
+  rig's excitation is) and sensor noise ``NOISE_V`` times a unit signal on each of the 25 sensors
+  (it bounds the controller's gain where the plant has nothing to control, and makes the
+  full-order problem regular);
+- ``z``: ``Wp(s) y_13`` with the lab's ``Wp = 512 (s+1)^3/(s+8)^3`` (about 430 over the plate's
+  modes, 1 at DC) on the centre sensor, and ``RHO u_i`` on each of the 25 commands: the effort
+  penalty that keeps the voltages for the reference pulse well inside the rig's +-50 V swing
+  (limits -50..150 V); its value was chosen by checking the table's peak voltage;
+- ``y``: the 25 sensors; ``u``: the 25 actuators.
+
+The table's time-domain numbers come from the design model discretised at the rig's rate with the
+exact zero-order hold and the loop's one sample of latency (the linear prediction of what the rig
+does), for the reference pulse: ``PULSE_V`` volts for ``PULSE_SAMPLES`` samples on
+``DISTURBANCE``. The rig part runs the same pulse with each law through ``labrig.loop`` in
+single-point mode at the rig's rate and compares the centre sensor's RMS reduction, measured
+against predicted. The simulated rig runs the FEM: a calibration whose ``[plant] source`` is the
+placeholder is run with ``source = "fem"`` instead (recorded; the placeholder is no model of the
+plate).
+
+Figures in the run folder: ``bode_centre.png`` (|sen13 / disturbance| for all laws),
+``impulse.png`` (centre response and peak command for the reference pulse), ``damping.png``
+(damping and frequency shift of the first ten modes), ``rig.png`` (measured against predicted
+centre sensor on the rig).
+
+Run: ``labrig run plate-controllers [--rig plate] [--out runs] [--live save] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import sys
+import sysconfig
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+import control
+import numpy as np
+
+from labrig import analysis
+from labrig.calibration import find_calibration, load_calibration
+from labrig.controllers import StateSpaceController
+from labrig.experiment import Experiment
+from labrig.live import LIVE_MODES
+from labrig.loop import run_loop
+from labrig.models import plant_from_calibration
+from labrig.rig import Rig
+from labrig.synthesis import (
+    Decentralized,
+    Distributed,
+    LocalBlock,
+    Options,
+    augmented_plant,
+    grid_graph,
+    hinfnorm,
+    hinfstruct,
+    hinfsyn_reference,
+    lft,
+    performance_weight,
+)
+
+# --- parameters ---------------------------------------------------------------------------------
+DESIGN_MODES = 10             # modes of the design model (3.6 .. 112 Hz); the rig has more
+DISTURBANCE = "act07"         # the patch where the disturbance (and the reference pulse) enters
+CENTRE = "sen13"              # the performance sensor, centre patch 13
+RHO = 0.01                    # effort penalty per command (1/V): z_u = RHO u
+NOISE_V = 1.0e-3              # sensor-noise weight (V per unit w), about twice the rig's noise
+LATENCY_SAMPLES = 1.5         # one sample of computation + half a sample of zero-order hold
+FC_RANGE_RAD_S = (10.0, 2000.0)  # corner frequencies of the random starts
+STARTS = 0                    # random starts per law (besides the default and the warm start)
+MAX_ITERATIONS = 120          # BFGS iterations per start
+WORKERS = 2                   # processes for the starts of one law (two cores)
+PULSE_V = 30.0                # reference pulse on DISTURBANCE: volts ...
+PULSE_SAMPLES = 10            # ... for this many samples (5 ms at 2 kHz)
+SETTLE_S = 30.0               # time simulated for the impulse metrics (1 % settling)
+RIG_S = 4.0                   # length of each closed-loop run on the rig (s)
+N_TABLE_MODES = 10            # modes in the damping and frequency-shift table
+QUICK = {"design_modes": 3, "starts": 0, "max_iterations": 6, "settle_s": 5.0, "rig_s": 1.0,
+         "sim_modes": 6, "mesh": 12, "workers": 1}
+
+LAWS = ("decentralized_uniform", "decentralized_relaxed", "distributed_uniform",
+        "distributed_relaxed")
+ACTUATORS = [f"act{k:02d}" for k in range(1, 26)]
+SENSORS = [f"sen{k:02d}" for k in range(1, 26)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="labrig run plate-controllers",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--rig", default="plate", help="rig name or calibration file (plate)")
+    parser.add_argument("--backend", default=None, help="override the DAQ backend (e.g. sim)")
+    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
+    parser.add_argument("--live", choices=LIVE_MODES, default="save",
+                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    parser.add_argument("--starts", type=int, default=None,
+                        help=f"random starts per law ({STARTS})")
+    parser.add_argument("--workers", type=int, default=WORKERS,  # --quick: 1
+                        help=f"processes for the starts of one law ({WORKERS}; 1: in this "
+                             "process)")
+    parser.add_argument("--quick", action="store_true",
+                        help="small models, few iterations, short runs: for tests")
+    args = parser.parse_args(argv)
+    started = time.monotonic()
+    q = QUICK if args.quick else {}
+    design_modes = q.get("design_modes", DESIGN_MODES)
+    starts = args.starts if args.starts is not None else q.get("starts", STARTS)
+    max_iterations = q.get("max_iterations", MAX_ITERATIONS)
+    settle_s = q.get("settle_s", SETTLE_S)
+    rig_s = q.get("rig_s", RIG_S)
+    workers = q.get("workers", args.workers)
+
+    cal = load_calibration(find_calibration(args.rig))
+    with open(cal.path, "rb") as f:
+        plant_table = dict(tomllib.load(f).get("plant", {}))
+    structure = dict(plant_table.get("structure") or {})
+    if structure.get("kind") != "plate":
+        parser.error(f"{cal.path}: [plant.structure] kind must be \"plate\", got "
+                     f"{structure.get('kind')!r}")
+    if args.quick:
+        structure.update(n_x=q["mesh"], n_y=q["mesh"])
+    sim_text, sim_note = _simulator_calibration(cal, args, q)
+
+    stack = contextlib.ExitStack()
+    rig_path: str | Path = args.rig
+    if sim_text is not None:  # the run file records this text as the rig's calibration
+        rig_path = Path(stack.enter_context(tempfile.TemporaryDirectory())) / Path(cal.path).name
+        rig_path.write_text(sim_text)
+    rig = stack.enter_context(Rig.open(rig_path, backend=args.backend))
+    rate = rig.sample_rate_hz
+    dt = 1.0 / rate
+    params = {"design_modes": design_modes, "disturbance": DISTURBANCE, "centre": CENTRE,
+              "rho_per_v": RHO, "noise_v": NOISE_V, "latency_samples": LATENCY_SAMPLES,
+              "fc_range_rad_s": list(FC_RANGE_RAD_S), "starts": starts,
+              "max_iterations": max_iterations, "pulse_v": PULSE_V,
+              "pulse_samples": PULSE_SAMPLES, "settle_s": settle_s, "rig_s": rig_s,
+              "structure": structure, "simulator": sim_note, "quick": args.quick,
+              "calibration_source": str(cal.path)}
+
+    with stack, single_threaded_blas(), Experiment(
+            "plate-controllers", rig=rig, params=params, out=args.out, live=args.live,
+            seeds={"hinfstruct": 20240612}) as run:
+        if sim_note:
+            run.event("simulator", sim_note)
+        # --- the design model and the generalised plant ---------------------------------------
+        table = dict(plant_table, structure=structure,
+                     reduction=dict(plant_table.get("reduction") or {}, n_modes=design_modes))
+        G = plant_from_calibration(table, cal.path)
+        G = control.ss(G.A, G.B, G.C, G.D, inputs=ACTUATORS, outputs=SENSORS)
+        latency = _pade_latency(LATENCY_SAMPLES * dt, len(ACTUATORS))
+        G_design = control.ss(G * latency, inputs=ACTUATORS, outputs=SENSORS)
+        G_design = control.ss(G_design.A, G_design.B, G_design.C, G_design.D,
+                              inputs=ACTUATORS, outputs=SENSORS)
+        aug = augmented_plant(G_design, ACTUATORS, SENSORS, {CENTRE: performance_weight()},
+                              disturbances=[DISTURBANCE],
+                              control_penalty={a: RHO for a in ACTUATORS}, noise=NOISE_V)
+        P, nmeas, ncon = aug.P, aug.nmeas, aug.ncon
+        run.save_model("design_plant", G, modes=design_modes)
+        run.save_model("generalised_plant", P, nmeas=nmeas, ncon=ncon)
+        zero = control.ss(np.zeros((0, 0)), np.zeros((0, nmeas)), np.zeros((ncon, 0)),
+                          np.zeros((ncon, nmeas)))
+        gamma_open = hinfnorm(lft(P, zero, nmeas, ncon))[0]
+
+        # --- the full-order reference level ---------------------------------------------------
+        try:
+            gamma_ref, ref_note = _full_order_reference(P, nmeas, ncon)
+        except Exception as exc:  # noqa: BLE001 - the table says why the bound is missing
+            gamma_ref, ref_note = float("nan"), f"not computed: {type(exc).__name__}: {exc}"
+        run.event("full_order_reference", f"gamma = {gamma_ref:.6g} ({ref_note})")
+
+        # --- structured H-infinity synthesis of the four laws ---------------------------------
+        options = Options(max_iterations=max_iterations)
+        block = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S)
+        kernel = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S, with_gain=False)
+        graph = grid_graph(5, 5)
+        structures = {
+            "decentralized_uniform": Decentralized(block, 25, uniform=True),
+            "decentralized_relaxed": Decentralized(block, 25, uniform=False),
+            "distributed_uniform": Distributed(graph, kernel, uniform=True),
+            "distributed_relaxed": Distributed(graph, kernel, uniform=False),
+        }
+        results = {}
+        synth_s = {}
+        for name in LAWS:
+            warm = _warm_start(name, results)
+            t0 = time.monotonic()
+            res = hinfstruct(P, structures[name], nmeas, ncon, starts=starts,
+                             seed=run.seeds["hinfstruct"], initial=warm, workers=workers,
+                             options=options)
+            synth_s[name] = time.monotonic() - t0
+            results[name] = res
+            K = control.ss(res.controller.A, res.controller.B, res.controller.C,
+                           res.controller.D, inputs=SENSORS, outputs=ACTUATORS)
+            run.save_controller(name, K, gamma=res.gamma, n_params=structures[name].n_params,
+                                synthesis_s=synth_s[name])
+            run.event("synthesis", f"{name}: gamma = {res.gamma:.6g} in {synth_s[name]:.1f} s")
+
+        # --- linear analysis: modes, Bode, reference pulse (discrete, with the latency) --------
+        laws = {name: control.ss(r.controller.A, r.controller.B, r.controller.C, r.controller.D,
+                                 inputs=SENSORS, outputs=ACTUATORS) for name, r in results.items()}
+        rows = ["open_loop", *LAWS]
+        open_modes = analysis.modal_table(G)[:N_TABLE_MODES]
+        n_modes = len(open_modes)
+        damping = np.zeros((len(rows), n_modes))
+        freq = np.zeros((len(rows), n_modes))
+        for i, name in enumerate(rows):
+            loop = G_design if name == "open_loop" else analysis.closed_loop(G_design, laws[name])
+            pairs = analysis.match_modes(open_modes, analysis.modal_table(loop))
+            damping[i] = [b.damping for _, b in pairs]
+            freq[i] = [b.frequency_hz for _, b in pairs]
+        shift = 100.0 * (freq - freq[0]) / freq[0]
+        Gz = _discrete_with_latency(G, dt)
+        n_settle = int(round(settle_s * rate))
+        pulse = np.zeros((n_settle, len(ACTUATORS)))
+        pulse[:PULSE_SAMPLES, ACTUATORS.index(DISTURBANCE)] = PULSE_V
+        predicted = {}
+        for name in rows:
+            predicted[name] = _simulate(Gz, None if name == "open_loop" else
+                                        _discrete_law(laws[name], dt), pulse)
+        t_settle = np.arange(n_settle) * dt
+        centre = SENSORS.index(CENTRE)
+        metrics = {}
+        for name in rows:
+            y, u = predicted[name]
+            imp = analysis.impulse_metrics(t_settle, y[:, centre])
+            metrics[name] = (imp.peak, imp.settling_time_s, float(np.max(np.abs(u))))
+        gammas = np.array([gamma_open] + [results[n].gamma for n in LAWS])
+        n_params = np.array([0] + [structures[n].n_params for n in LAWS])
+
+        # --- the laws on the rig, closed loop through labrig.loop ------------------------------
+        n_rig = int(round(rig_s * rate))
+        excitation = pulse[:n_rig] if n_rig <= n_settle else np.vstack(
+            [pulse, np.zeros((n_rig - n_settle, len(ACTUATORS)))])
+        truth = rig.measured_plant  # the simulator's own model (None on hardware)
+        Gz_rig = None if truth is None else _discrete_with_latency(
+            control.ss(truth.A, truth.B, truth.C, truth.D, inputs=list(truth.input_labels),
+                       outputs=list(truth.output_labels)), dt)
+        measured_rms, predicted_rms, rig_model_rms, clamps, late = {}, {}, {}, {}, {}
+        # the noise floor of the readings, measured at rest: the prediction adds its response
+        _rest(rig)
+        quiet = run_loop(rig, None, n_samples=int(round(0.5 * rate)))
+        noise_rms = quiet.sensors.std(axis=0)
+        run.save_array("noise_rms", noise_rms, unit="V", rows=SENSORS,
+                       description="sensor noise at rest (0.5 s, open loop)")
+        rig_traces = {}
+        for name in rows:
+            _rest(rig)
+            run.event("rig_run", f"{name}: {PULSE_V:g} V pulse on {DISTURBANCE}, {rig_s:g} s")
+            ctl = None if name == "open_loop" else StateSpaceController(
+                _discrete_law(laws[name], dt), ramp_s=0.0)
+            res_loop = run_loop(rig, ctl, n_samples=n_rig, excitation=excitation,
+                                switch_on_s=None if ctl is None else 0.0)
+            y_meas = res_loop.sensor(CENTRE)
+            y_pred = _simulate(Gz, None if ctl is None else _discrete_law(laws[name], dt),
+                               excitation)[0][:, centre]
+            Kz = None if ctl is None else _discrete_law(laws[name], dt)
+            measured_rms[name] = analysis.rms(y_meas)
+            predicted_rms[name] = float(np.hypot(analysis.rms(y_pred),
+                                                 _noise_rms(Gz, Kz, noise_rms, centre)))
+            if Gz_rig is None:
+                rig_model_rms[name] = float("nan")
+            else:
+                y_rig = _simulate(Gz_rig, Kz, excitation)[0][:, centre]
+                rig_model_rms[name] = float(np.hypot(analysis.rms(y_rig),
+                                                     _noise_rms(Gz_rig, Kz, noise_rms, centre)))
+            clamps[name] = int(sum(res_loop.clamped.values()))
+            late[name] = res_loop.late_samples
+            rig_traces[name] = (y_meas, y_pred, float(np.max(np.abs(res_loop.actuators[
+                PULSE_SAMPLES + 1:]))) if n_rig > PULSE_SAMPLES + 1 else 0.0)
+
+        # --- results into the run file ----------------------------------------------------------
+        summary = np.array([[gammas[i], n_params[i], *metrics[n], measured_rms[n],
+                             predicted_rms[n], rig_model_rms[n]] for i, n in enumerate(rows)])
+        columns = ["gamma", "n_params", "centre_peak_v", "settling_1pct_s", "peak_command_v",
+                   "rig_rms_measured_v", "rig_rms_predicted_v", "rig_rms_rig_model_v"]
+        run.save_array("law_table", summary, rows=rows, columns=columns,
+                       description=f"per law: closed-loop gamma, tuned parameters, reference "
+                                   f"pulse ({PULSE_V:g} V x {PULSE_SAMPLES} samples on "
+                                   f"{DISTURBANCE}) metrics at {CENTRE}, rig RMS of {CENTRE}")
+        run.save_array("damping_ratio", damping, rows=rows, unit="1",
+                       open_loop_hz=[m.frequency_hz for m in open_modes])
+        run.save_array("mode_frequency", freq, rows=rows, unit="Hz")
+        run.save_array("frequency_shift", shift, rows=rows, unit="%")
+        run.metric("gamma_open_loop", gamma_open, "1")
+        run.metric("gamma_full_order", gamma_ref, "1")
+        reductions = {}
+        for n in LAWS:
+            key = n
+            run.metric(f"gamma_{key}", results[n].gamma, "1")
+            run.metric(f"synthesis_time_{key}", synth_s[n], "s")
+            red_meas = analysis.reduction(measured_rms["open_loop"], measured_rms[n])
+            red_pred = analysis.reduction(predicted_rms["open_loop"], predicted_rms[n])
+            red_rig = (analysis.reduction(rig_model_rms["open_loop"], rig_model_rms[n]).percent
+                       if Gz_rig is not None else float("nan"))
+            reductions[n] = (red_meas, red_pred, red_rig)
+            run.metric(f"rig_rms_reduction_measured_{key}", red_meas.percent, "%")
+            run.metric(f"rig_rms_reduction_predicted_{key}", red_pred.percent, "%")
+            run.metric(f"rig_rms_reduction_rig_model_{key}", red_rig, "%")
+            run.metric(f"rig_clamped_samples_{key}", clamps[n], "samples")
+            run.metric(f"peak_command_{key}", metrics[n][2], "V")
+        best = min(LAWS, key=lambda n: results[n].gamma)
+        run.headline(f"rig_rms_reduction_measured_{best}", reductions[best][0].percent, "%")
+        if run.live_sink is not None:
+            _log_rerun(run.live_sink.recording, rows, damping, shift, gammas)
+
+        # --- figures ----------------------------------------------------------------------------
+        figures = [
+            _figure_bode(run.folder / "bode_centre.png", G_design, laws),
+            _figure_impulse(run.folder / "impulse.png", t_settle, predicted, centre),
+            _figure_modes(run.folder / "damping.png", rows, open_modes, damping, shift),
+            _figure_rig(run.folder / "rig.png", rig_traces, rate),
+        ]
+        elapsed = time.monotonic() - started
+        run.metric("run_time", elapsed, "s")
+
+    print(f"plate-controllers: design model {design_modes} modes + {LATENCY_SAMPLES:g}-sample "
+          f"latency (Pade); w = {DISTURBANCE} disturbance + sensor noise {NOISE_V:g} V; "
+          f"z = Wp {CENTRE}, {RHO:g} u")
+    ref_text = f"{gamma_ref:.4g}" if np.isfinite(gamma_ref) else "n/a"
+    print(f"  full-order reference gamma: {ref_text} ({ref_note})")
+    print(f"  {'law':<22}{'gamma':>8}{'vs ref':>8}{'params':>7}{'peak V':>9}{'settle s':>9}"
+          f"{'u max V':>8}{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
+    for i, n in enumerate(rows):
+        vs = f"{gammas[i] / gamma_ref:8.2f}" if np.isfinite(gamma_ref) else f"{'-':>8}"
+        red = (f"{reductions[n][0].percent:12.1f} /{reductions[n][1].percent:6.1f} /"
+               f"{reductions[n][2]:6.1f}" if n in reductions else f"{'-':>26}")
+        settle = metrics[n][1]
+        print(f"  {n:<22}{gammas[i]:8.4g}{vs}{n_params[i]:7d}{1e3 * metrics[n][0]:7.2f}mV"
+              f"{settle:9.2f}{metrics[n][2]:8.2f}{red:>37}"
+              f"{synth_s.get(n, 0.0):8.1f}")
+    print(f"  damping % of modes 1-{n_modes} (open loop -> laws):")
+    for i, n in enumerate(rows):
+        print(f"    {n:<22}" + " ".join(f"{100 * z:5.2f}" for z in damping[i]))
+    print("  frequency shift % per mode:")
+    for i, n in enumerate(rows[1:], 1):
+        print(f"    {n:<22}" + " ".join(f"{s:+5.1f}" for s in shift[i]))
+    print(f"  rig: {rig_s:g} s per law at {rate:g} Hz, clamped samples "
+          + ", ".join(f"{n}: {clamps[n]}" for n in rows) + "; late samples "
+          + str(sum(late.values())))
+    print(f"  run {run.id}: {run.path} ({elapsed:.1f} s); figures: "
+          + ", ".join(p.name for p in figures))
+    return 0
+
+
+def _simulator_calibration(cal, args, q: dict) -> tuple[str | None, str]:
+    """The calibration text the simulated rig should run, when it differs from the file: the
+    placeholder plant is replaced by the FEM (``source = "fem"``); in --quick mode the FEM is
+    coarser. ``(None, "")`` when the file is used as it is (hardware, or a FEM/file plant)."""
+    simulated = (args.backend or cal.daq.backend) == "sim"
+    if not simulated:
+        return None, ""
+    text = cal.text
+    notes = []
+    if cal.plant.source == "placeholder":
+        lines = text.splitlines()
+        section = ""
+        for k, line in enumerate(lines):
+            stripped = line.strip()
+            if stripped.startswith("["):
+                section = stripped
+            if section == "[plant]" and stripped.startswith("source"):
+                lines[k] = 'source = "fem"  # plate-controllers: the FEM instead of the placeholder'
+        text = "\n".join(lines) + "\n"
+        notes.append("the simulated rig runs the FEM ([plant] source = \"fem\") instead of the "
+                     "placeholder")
+    if q:
+        text = text.replace("n_x = 24", f"n_x = {q['mesh']}").replace("n_y = 24",
+                                                                      f"n_y = {q['mesh']}")
+        text = text.replace("n_modes = 20", f"n_modes = {q['sim_modes']}")
+        notes.append(f"--quick: FEM mesh {q['mesh']} x {q['mesh']}, {q['sim_modes']} modes")
+    if text == cal.text:
+        return None, ""
+    return text, "; ".join(notes)
+
+
+def _full_order_reference(P: control.StateSpace, nmeas: int, ncon: int) -> tuple[float, str]:
+    """The optimal full-order level (``hinfsyn_reference``), verified on P. The plant's D22 (the
+    static sensor-actuator coupling) is taken out first and put back into the controller
+    (``K = K0 (I + D22 K0)^-1``), the standard loop shift; the level is recomputed on P."""
+    D = np.array(P.D, dtype=float)
+    D22 = D[-nmeas:, -ncon:].copy()
+    D[-nmeas:, -ncon:] = 0.0
+    ref = hinfsyn_reference(control.ss(P.A, P.B, P.C, D), nmeas, ncon)
+    K0 = ref.controller
+    K = control.feedback(K0, control.ss(np.zeros((0, 0)), np.zeros((0, ncon)),
+                                        np.zeros((nmeas, 0)), D22), sign=-1)
+    # python-control's lower LFT: the full-order controller's large C entries (1e7) make the
+    # well-posedness test of labrig.synthesis.lft (condition number of the augmented loop) fire
+    # although I + D22 Dk is well conditioned
+    gamma = hinfnorm(P.lft(K, nu=ncon, ny=nmeas))[0]
+    return float(gamma), f"{ref.method}, order {K.nstates}, verified on P"
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """Run the synthesis with one BLAS thread per process. The matrices here are small (tens of
+    states), where OpenBLAS threads cost more than they give, and on a busy machine they make
+    every solve many times slower; the starts run in parallel processes instead. Acts on the
+    OpenBLAS copies numpy, scipy and slycot load (their ``*_set_num_threads*`` entry points)."""
+    site = Path(sysconfig.get_paths()["purelib"])
+    handles = []
+    for folder in ("numpy.libs", "scipy.libs", "slycot.libs"):
+        for lib in sorted((site / folder).glob("*openblas*.so*")):
+            try:
+                dll = ctypes.CDLL(str(lib))
+            except OSError:
+                continue
+            for suffix in ("64_", "_64_", "", "_"):
+                setter = getattr(dll, f"scipy_openblas_set_num_threads{suffix}", None)
+                getter = getattr(dll, f"scipy_openblas_get_num_threads{suffix}", None)
+                if setter is not None and getter is not None:
+                    handles.append((setter, int(getter())))
+                    setter(1)
+                    break
+    try:
+        yield
+    finally:
+        for setter, threads in handles:
+            setter(threads)
+
+
+def _pade_latency(delay_s: float, n: int) -> control.StateSpace:
+    """First-order Pade approximation ``(1 - s T/2) / (1 + s T/2)`` of a delay T on n channels."""
+    a = 2.0 / delay_s
+    return control.ss(-a * np.eye(n), np.eye(n), 2 * a * np.eye(n), -np.eye(n))
+
+
+def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpace:
+    """The plant as the loop sees it: zero-order hold at ``dt`` and one sample of delay on every
+    input (the command computed from sample k reaches the patches at tick k + 1)."""
+    Gz = control.c2d(G, dt, "zoh")
+    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
+    n, m = B.shape
+    Ad = np.block([[A, B], [np.zeros((m, n)), np.zeros((m, m))]])
+    Bd = np.vstack([np.zeros((n, m)), np.eye(m)])
+    Cd = np.hstack([C, D])
+    return control.ss(Ad, Bd, Cd, np.zeros((C.shape[0], m)), dt, inputs=ACTUATORS,
+                      outputs=SENSORS)
+
+
+def _discrete_law(K: control.StateSpace, dt: float) -> control.StateSpace:
+    """The law as the loop runs it (Tustin at the loop rate)."""
+    Kz = control.c2d(K, dt, "tustin")
+    return control.ss(Kz.A, Kz.B, Kz.C, Kz.D, dt, inputs=SENSORS, outputs=ACTUATORS)
+
+
+def _simulate(Gz: control.StateSpace, Kz: control.StateSpace | None,
+              excitation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sensors (n, 25) and controller commands (n, 25) for an excitation (n, 25) added to the
+    commands, from rest."""
+    loop = Gz if Kz is None else analysis.closed_loop(Gz, Kz)
+    A, B, C, D = (np.asarray(M, float) for M in (loop.A, loop.B, loop.C, loop.D))
+    x = np.zeros(A.shape[0])
+    out = np.empty((excitation.shape[0], C.shape[0]))
+    for k, w in enumerate(excitation):
+        out[k] = C @ x + D @ w
+        x = A @ x + B @ w
+    y = out[:, :len(SENSORS)]
+    u = out[:, len(SENSORS):] if Kz is not None else np.zeros_like(y)
+    return y, u
+
+
+def _noise_rms(Gz: control.StateSpace, Kz: control.StateSpace | None, noise_rms: np.ndarray,
+               sensor: int) -> float:
+    """RMS at one reading of white sensor noise (``noise_rms`` (25,) V) in the sampled loop: the
+    noise adds to the readings the controller sees, so it also drives the plate; stationary
+    variance from the discrete Lyapunov equation ``X = A X A' + B S B'``."""
+    import scipy.linalg
+
+    n_s = len(SENSORS)
+    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
+    plant = control.ss(A, np.hstack([B, np.zeros((A.shape[0], n_s))]), C,
+                       np.hstack([D, np.eye(n_s)]), Gz.dt,
+                       inputs=ACTUATORS + [f"n_{s}" for s in SENSORS], outputs=SENSORS)
+    loop = plant if Kz is None else analysis.closed_loop(plant, Kz)
+    Bn = np.asarray(loop.B, float)[:, len(ACTUATORS):]
+    Cn = np.asarray(loop.C, float)[sensor]
+    Dn = np.asarray(loop.D, float)[sensor, len(ACTUATORS):]
+    S = np.diag(noise_rms**2)
+    X = scipy.linalg.solve_discrete_lyapunov(np.asarray(loop.A, float), Bn @ S @ Bn.T)
+    return float(np.sqrt(Cn @ X @ Cn + Dn @ S @ Dn))
+
+
+def _warm_start(name: str, results: dict) -> list[np.ndarray]:
+    """Starting points from the laws tuned before: a relaxed law from its uniform optimum, the
+    distributed uniform law from the decentralized uniform one (``p2 = 0``)."""
+    if name == "decentralized_relaxed":
+        return [np.tile(results["decentralized_uniform"].params, 25)]
+    if name == "distributed_uniform":
+        p, log_fc = results["decentralized_uniform"].params
+        return [np.array([p, 0.0, log_fc])]
+    if name == "distributed_relaxed":
+        return [np.tile(results["distributed_uniform"].params, 25)]
+    return []
+
+
+def _rest(rig: Rig) -> None:
+    """Bring the plate to rest before a run: the simulator's plant state is reset; on hardware
+    the outputs stay at zero for 30 s (five decay times of the first mode at 1 % damping)."""
+    reset = getattr(rig.daq, "reset_state", None)
+    if callable(reset):
+        reset()
+    else:
+        rig.acquire(30.0)
+
+
+def _log_rerun(rec, rows: list[str], damping: np.ndarray, shift: np.ndarray,
+               gammas: np.ndarray) -> None:
+    import rerun as rr
+
+    for i, n in enumerate(rows):
+        rec.log(f"plate_controllers/{n}/damping_percent", rr.BarChart(100 * damping[i]),
+                static=True)
+        rec.log(f"plate_controllers/{n}/frequency_shift_percent", rr.BarChart(shift[i]),
+                static=True)
+    rec.log("plate_controllers/gamma", rr.BarChart(gammas), static=True)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure_bode(path: Path, G_design: control.StateSpace, laws: dict) -> Path:
+    plt = _pyplot()
+    f = np.geomspace(1.0, 300.0, 1500)
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    mag, _ = analysis.bode_data(G_design, f, input=DISTURBANCE, output=CENTRE)
+    ax.semilogx(f, mag, "k-", lw=1.2, label="open loop")
+    for name, K in laws.items():
+        mag, _ = analysis.bode_data(analysis.closed_loop(G_design, K), f, input=DISTURBANCE,
+                                    output=CENTRE)
+        ax.semilogx(f, mag, lw=1.0, label=name.replace("_", " "))
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel(f"|{CENTRE} / {DISTURBANCE}| (dB, V/V)")
+    ax.set_title("centre channel, design model with the loop latency", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _figure_impulse(path: Path, t: np.ndarray, predicted: dict, centre: int) -> Path:
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(predicted), 1, figsize=(8, 1.6 * len(predicted) + 0.6),
+                             sharex=True, squeeze=False)
+    peak = max(np.max(np.abs(y[:, centre])) for y, _ in predicted.values())
+    for ax, (name, (y, u)) in zip(axes[:, 0], predicted.items(), strict=True):
+        ax.plot(t, 1e3 * y[:, centre], lw=0.7)
+        ax.set_ylim(-1.1e3 * peak, 1.1e3 * peak)
+        text = name.replace("_", " ")
+        if name != "open_loop":
+            text += f"  (max command {np.max(np.abs(u)):.1f} V)"
+        ax.set_title(text, fontsize=8, loc="left")
+        ax.set_ylabel(f"{CENTRE} (mV)", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel(f"time (s) after the {PULSE_V:g} V x {PULSE_SAMPLES}-sample pulse on "
+                           f"{DISTURBANCE}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _figure_modes(path: Path, rows: list[str], modes: list, damping: np.ndarray,
+                  shift: np.ndarray) -> Path:
+    plt = _pyplot()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    m = damping.shape[1]
+    width = 0.8 / len(rows)
+    for i, n in enumerate(rows):
+        x = np.arange(m) + (i - (len(rows) - 1) / 2) * width
+        ax1.bar(x, 100 * damping[i], width, label=n.replace("_", " "))
+        if i:
+            ax2.bar(x, shift[i], width, label=n.replace("_", " "), color=f"C{i}")
+    ax1.set_yscale("log")
+    ax1.set_ylabel("damping ratio (%)")
+    ax1.legend(fontsize=7, ncols=3)
+    ax1.grid(True, axis="y", alpha=0.3)
+    ax2.axhline(0, color="k", lw=0.8)
+    ax2.set_ylabel("frequency shift (%)")
+    ax2.set_xticks(np.arange(m), [f"{k + 1}\n{md.frequency_hz:.1f} Hz"
+                                  for k, md in enumerate(modes)], fontsize=7)
+    ax2.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _figure_rig(path: Path, traces: dict, rate: float) -> Path:
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(traces), 1, figsize=(8, 1.6 * len(traces) + 0.6), sharex=True,
+                             squeeze=False)
+    for ax, (name, (meas, pred, umax)) in zip(axes[:, 0], traces.items(), strict=True):
+        t = np.arange(meas.size) / rate
+        ax.plot(t, 1e3 * meas, lw=0.7, label="measured (simulated rig)")
+        ax.plot(t, 1e3 * pred, lw=0.7, ls="--", label="linear prediction")
+        ax.set_title(f"{name.replace('_', ' ')}" + (f"  (max command after the pulse "
+                                                    f"{umax:.1f} V)" if umax else ""),
+                     fontsize=8, loc="left")
+        ax.set_ylabel(f"{CENTRE} (mV)", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":
+    sys.exit(main())
