@@ -164,7 +164,14 @@ def min_norm_element(G: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.
         >>> np.round(x, 12).tolist(), np.round(w, 12).tolist()
         ([-0.0, 1.0], [0.5, 0.5])
     """
-    G = np.atleast_2d(np.asarray(G, dtype=float))
+    G_in = np.atleast_2d(np.asarray(G, dtype=float))
+    finite = np.all(np.isfinite(G_in), axis=1)
+    full = np.zeros(G_in.shape[0])
+    if not np.any(finite):
+        return np.zeros(G_in.shape[1]), full
+    # Work on rows scaled to a unit largest entry (no overflow in the Gram matrix).
+    magnitude = max(float(np.max(np.abs(G_in[finite]))), 1e-300)
+    G = G_in[finite] / magnitude
     m = G.shape[0]
     scale = max(float(np.max(np.sum(G * G, axis=1))), 1e-300)
     active = [int(np.argmin(np.sum(G * G, axis=1)))]
@@ -176,7 +183,7 @@ def min_norm_element(G: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.
             break
         active.append(j)
         weights = np.append(weights, 0.0)
-        while True:
+        for _ in range(len(active) + 1):  # each pass drops at least one point
             S = G[active]
             k = len(active)
             M = np.zeros((k + 1, k + 1))
@@ -198,9 +205,8 @@ def min_norm_element(G: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.
             active = [a for a, kp in zip(active, keep, strict=True) if kp]
             weights = weights[keep] / np.sum(weights[keep])
         x = weights @ G[active]
-    full = np.zeros(m)
-    full[active] = weights
-    return x, full
+    full[np.flatnonzero(finite)[active]] = weights
+    return magnitude * x, full
 
 
 # ----------------------------------------------------------------------------------------------
@@ -310,6 +316,8 @@ class Objective:
         T, factor = cl.response(omega)
         U, S, Vh = np.linalg.svd(T)
         g = self._theta_gradient(theta, cl.hinf_gradient(factor, U[:, 0], Vh[0].conj()))
+        if not np.all(np.isfinite(g)):
+            return np.inf, np.zeros(theta.size)
         return gamma, g
 
     def _remember_peak(self, omega: float) -> None:
