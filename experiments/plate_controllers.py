@@ -104,8 +104,8 @@ PULSE_SAMPLES = 10            # ... for this many samples (5 ms at 2 kHz)
 SETTLE_S = 30.0               # time simulated for the impulse metrics (1 % settling)
 RIG_S = 4.0                   # length of each closed-loop run on the rig (s)
 N_TABLE_MODES = 10            # modes in the damping and frequency-shift table
-QUICK = {"design_modes": 3, "starts": 0, "max_iterations": 6, "settle_s": 5.0, "rig_s": 1.0,
-         "sim_modes": 6, "mesh": 12, "workers": 1}
+QUICK = {"design_modes": 3, "starts": 0, "max_iterations": 4, "settle_s": 5.0, "rig_s": 0.5,
+         "sim_modes": 6, "mesh": 12, "workers": 1, "gradient_sampling": False}
 
 LAWS = ("decentralized_uniform", "decentralized_relaxed", "distributed_uniform",
         "distributed_relaxed")
@@ -197,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         run.event("full_order_reference", f"gamma = {gamma_ref:.6g} ({ref_note})")
 
         # --- structured H-infinity synthesis of the four laws ---------------------------------
-        options = Options(max_iterations=max_iterations)
+        options = Options(max_iterations=max_iterations,
+                          gradient_sampling=q.get("gradient_sampling", True))
         block = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S)
         kernel = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S, with_gain=False)
         graph = grid_graph(5, 5)
