@@ -254,6 +254,10 @@ def main(argv: list[str] | None = None) -> int:
             imp = analysis.impulse_metrics(t_settle, y[:, centre])
             metrics[name] = (imp.peak, imp.settling_time_s, float(np.max(np.abs(u))))
         gammas = np.array([gamma_open] + [results[n].gamma for n in LAWS])
+        below_ref = [n for n in LAWS if results[n].gamma < gamma_ref * (1 - 1e-6)]
+        if below_ref:
+            run.event("reference_not_optimal", f"{', '.join(below_ref)} below the full-order "
+                                               f"level {gamma_ref:.6g} ({ref_note})")
         n_params = np.array([0] + [structures[n].n_params for n in LAWS])
 
         # --- the laws on the rig, closed loop through labrig.loop ------------------------------
@@ -286,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
             measured_rms[name] = analysis.rms(y_meas)
             predicted_rms[name] = float(np.hypot(analysis.rms(y_pred),
                                                  _noise_rms(Gz, Kz, noise_rms, centre)))
+            y_rig = np.full_like(y_meas, np.nan)
             if Gz_rig is None:
                 rig_model_rms[name] = float("nan")
             else:
@@ -294,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                                                      _noise_rms(Gz_rig, Kz, noise_rms, centre)))
             clamps[name] = int(sum(res_loop.clamped.values()))
             late[name] = res_loop.late_samples
-            rig_traces[name] = (y_meas, y_pred, float(np.max(np.abs(res_loop.actuators[
+            rig_traces[name] = (y_meas, y_pred, y_rig, float(np.max(np.abs(res_loop.actuators[
                 PULSE_SAMPLES + 1:]))) if n_rig > PULSE_SAMPLES + 1 else 0.0)
 
         # --- results into the run file ----------------------------------------------------------
@@ -347,6 +352,10 @@ def main(argv: list[str] | None = None) -> int:
           f"z = Wp {CENTRE}, {RHO:g} u")
     ref_text = f"{gamma_ref:.4g}" if np.isfinite(gamma_ref) else "n/a"
     print(f"  full-order reference gamma: {ref_text} ({ref_note})")
+    if below_ref:
+        print(f"  note: {', '.join(below_ref)} reach a lower gamma than the full-order reference: "
+              "that reference is then not the optimum (its solver fell back to the regularised "
+              "Riccati route, whose level is an upper estimate)")
     print(f"  {'law':<22}{'gamma':>8}{'vs ref':>8}{'params':>7}{'peak V':>9}{'settle s':>9}"
           f"{'u max V':>8}{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
     for i, n in enumerate(rows):
@@ -627,10 +636,12 @@ def _figure_rig(path: Path, traces: dict, rate: float) -> Path:
     plt = _pyplot()
     fig, axes = plt.subplots(len(traces), 1, figsize=(8, 1.6 * len(traces) + 0.6), sharex=True,
                              squeeze=False)
-    for ax, (name, (meas, pred, umax)) in zip(axes[:, 0], traces.items(), strict=True):
+    for ax, (name, (meas, pred, rig_model, umax)) in zip(axes[:, 0], traces.items(),
+                                                          strict=True):
         t = np.arange(meas.size) / rate
         ax.plot(t, 1e3 * meas, lw=0.7, label="measured (simulated rig)")
-        ax.plot(t, 1e3 * pred, lw=0.7, ls="--", label="linear prediction")
+        ax.plot(t, 1e3 * rig_model, lw=0.7, label="prediction, rig model")
+        ax.plot(t, 1e3 * pred, lw=0.7, ls="--", label="prediction, design model")
         ax.set_title(f"{name.replace('_', ' ')}" + (f"  (max command after the pulse "
                                                     f"{umax:.1f} V)" if umax else ""),
                      fontsize=8, loc="left")

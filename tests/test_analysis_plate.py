@@ -27,6 +27,11 @@ def test_rms_of_a_sine_and_a_window():
         rms(np.ones((2, 2)))
 
 
+def _cost(ref, assigned):
+    return sum(abs(np.log(b.frequency_hz / a.frequency_hz))
+               for a, b in zip(ref, assigned, strict=True))
+
+
 def test_match_modes_is_the_optimal_assignment():
     rng = np.random.default_rng(4)
     for _ in range(20):
@@ -36,12 +41,8 @@ def test_match_modes_is_the_optimal_assignment():
         assert [a for a, _ in pairs] == ref
         assert len({id(b) for _, b in pairs}) == len(ref)
 
-        def cost(assigned):
-            return sum(abs(np.log(b.frequency_hz / a.frequency_hz))
-                       for a, b in zip(ref, assigned, strict=True))
-
-        best = min(cost(p) for p in itertools.permutations(new, len(ref)))
-        assert cost([b for _, b in pairs]) == pytest.approx(best, rel=1e-12)
+        best = min(_cost(ref, p) for p in itertools.permutations(new, len(ref)))
+        assert _cost(ref, [b for _, b in pairs]) == pytest.approx(best, rel=1e-12)
     with pytest.raises(ValueError, match="fewer than"):
         match_modes([Mode(1.0, 0.0), Mode(2.0, 0.0)], [Mode(1.0, 0.0)])
 
