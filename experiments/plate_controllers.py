@@ -39,7 +39,11 @@ exact zero-order hold and the loop's one sample of latency (the linear predictio
 does), for the reference pulse: ``PULSE_V`` volts for ``PULSE_SAMPLES`` samples on
 ``DISTURBANCE``. The rig part runs the same pulse with each law through ``labrig.loop`` in
 single-point mode at the rig's rate and compares the centre sensor's RMS reduction, measured
-against predicted. The simulated rig runs the FEM: a calibration whose ``[plant] source`` is the
+against predicted (by the design model, and by the rig's own model where the simulator has one;
+both through the sampled loop, with the noise floor measured at rest). A law whose sampled loop is
+unstable by the linear model (spectral radius >= 1; the design's Pade latency is exact only well
+below Nyquist, and a law whose high-frequency loop gain ``p D_ii`` nears 1 can cross over) is
+reported and not run. The simulated rig runs the FEM: a calibration whose ``[plant] source`` is the
 placeholder is run with ``source = "fem"`` instead (recorded; the placeholder is no model of the
 plate).
 
@@ -276,7 +280,18 @@ def main(argv: list[str] | None = None) -> int:
         run.save_array("noise_rms", noise_rms, unit="V", rows=SENSORS,
                        description="sensor noise at rest (0.5 s, open loop)")
         rig_traces = {}
+        # stability of the sampled loop (exact zero-order hold and latency): a law the linear
+        # model predicts unstable there is never applied to the rig
+        radius = {name: 0.0 if name == "open_loop" else float(np.max(np.abs(np.linalg.eigvals(
+            np.asarray(analysis.closed_loop(Gz, _discrete_law(laws[name], dt)).A)))))
+            for name in rows}
         for name in rows:
+            if radius[name] >= 1.0:
+                run.event("unstable_sampled", f"{name}: spectral radius {radius[name]:.6f} of "
+                                              "the sampled loop; not run on the rig")
+                measured_rms[name] = predicted_rms[name] = rig_model_rms[name] = float("nan")
+                clamps[name], late[name] = 0, 0
+                continue
             _rest(rig)
             run.event("rig_run", f"{name}: {PULSE_V:g} V pulse on {DISTURBANCE}, {rig_s:g} s")
             ctl = None if name == "open_loop" else StateSpaceController(
@@ -304,9 +319,11 @@ def main(argv: list[str] | None = None) -> int:
 
         # --- results into the run file ----------------------------------------------------------
         summary = np.array([[gammas[i], n_params[i], *metrics[n], measured_rms[n],
-                             predicted_rms[n], rig_model_rms[n]] for i, n in enumerate(rows)])
+                             predicted_rms[n], rig_model_rms[n], radius[n]]
+                            for i, n in enumerate(rows)])
         columns = ["gamma", "n_params", "centre_peak_v", "settling_1pct_s", "peak_command_v",
-                   "rig_rms_measured_v", "rig_rms_predicted_v", "rig_rms_rig_model_v"]
+                   "rig_rms_measured_v", "rig_rms_predicted_v", "rig_rms_rig_model_v",
+                   "sampled_spectral_radius"]
         run.save_array("law_table", summary, rows=rows, columns=columns,
                        description=f"per law: closed-loop gamma, tuned parameters, reference "
                                    f"pulse ({PULSE_V:g} V x {PULSE_SAMPLES} samples on "
@@ -322,18 +339,19 @@ def main(argv: list[str] | None = None) -> int:
             key = n
             run.metric(f"gamma_{key}", results[n].gamma, "1")
             run.metric(f"synthesis_time_{key}", synth_s[n], "s")
-            red_meas = analysis.reduction(measured_rms["open_loop"], measured_rms[n])
-            red_pred = analysis.reduction(predicted_rms["open_loop"], predicted_rms[n])
-            red_rig = (analysis.reduction(rig_model_rms["open_loop"], rig_model_rms[n]).percent
-                       if Gz_rig is not None else float("nan"))
+            run.metric(f"sampled_spectral_radius_{key}", radius[n], "1")
+            red_meas, red_pred, red_rig = (100.0 * (1.0 - rms[n] / rms["open_loop"])
+                                           for rms in (measured_rms, predicted_rms,
+                                                       rig_model_rms))
             reductions[n] = (red_meas, red_pred, red_rig)
-            run.metric(f"rig_rms_reduction_measured_{key}", red_meas.percent, "%")
-            run.metric(f"rig_rms_reduction_predicted_{key}", red_pred.percent, "%")
+            run.metric(f"rig_rms_reduction_measured_{key}", red_meas, "%")
+            run.metric(f"rig_rms_reduction_predicted_{key}", red_pred, "%")
             run.metric(f"rig_rms_reduction_rig_model_{key}", red_rig, "%")
             run.metric(f"rig_clamped_samples_{key}", clamps[n], "samples")
             run.metric(f"peak_command_{key}", metrics[n][2], "V")
-        best = min(LAWS, key=lambda n: results[n].gamma)
-        run.headline(f"rig_rms_reduction_measured_{best}", reductions[best][0].percent, "%")
+        ran = [n for n in LAWS if radius[n] < 1.0] or list(LAWS)
+        best = min(ran, key=lambda n: results[n].gamma)
+        run.headline(f"rig_rms_reduction_measured_{best}", reductions[best][0], "%")
         if run.live_sink is not None:
             _log_rerun(run.live_sink.recording, rows, damping, shift, gammas)
 
@@ -360,8 +378,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{'u max V':>8}{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
     for i, n in enumerate(rows):
         vs = f"{gammas[i] / gamma_ref:8.2f}" if np.isfinite(gamma_ref) else f"{'-':>8}"
-        red = (f"{reductions[n][0].percent:12.1f} /{reductions[n][1].percent:6.1f} /"
-               f"{reductions[n][2]:6.1f}" if n in reductions else f"{'-':>26}")
+        red = (f"{reductions[n][0]:12.1f} /{reductions[n][1]:6.1f} /{reductions[n][2]:6.1f}"
+               if n in reductions else f"{'-':>26}")
+        if radius[n] >= 1.0:
+            red = f"unstable sampled loop |z| = {radius[n]:.5f}"
         settle = metrics[n][1]
         print(f"  {n:<22}{gammas[i]:8.4g}{vs}{n_params[i]:7d}{1e3 * metrics[n][0]:7.2f}mV"
               f"{settle:9.2f}{metrics[n][2]:8.2f}{red:>37}"

@@ -46,6 +46,7 @@ def test_plate_controllers_quick_run(tmp_path, capsys):
         assert col["gamma"][2] <= col["gamma"][1] * (1 + 1e-9)
         assert col["gamma"][4] <= col["gamma"][3] * (1 + 1e-9)
         np.testing.assert_array_equal(col["n_params"], [0, 2, 50, 3, 75])
+        assert np.all(col["sampled_spectral_radius"] < 1.0)         # every law ran on the rig
         # damping of the first mode rises with every law; shifts are zero for the open loop
         damping = res.arrays["damping_ratio"]
         np.testing.assert_allclose(damping[0], 0.01, rtol=1e-6)
