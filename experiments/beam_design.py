@@ -27,10 +27,11 @@ What it does, in order (each step is a section of ``main`` below):
    is what protects the modes the 14th-order model does not have, or has wrong (the simulator
    and the real beam have more), from spillover.
 3. ``hinfstruct`` (:mod:`labrig.synthesis`) tunes a 5th-order state-space controller
-   (:class:`~labrig.synthesis.StateSpaceBlock`) over ``--starts`` random starts plus a
-   deterministic one; the time axis is scaled by the 80 Hz angular frequency first
-   (``s' = s / w0``) so the controller's coefficients are of order one. The full-order optimum
-   of the same plant (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it.
+   (:class:`~labrig.synthesis.StateSpaceBlock`) from a resonant controller at 80 Hz
+   (:func:`resonant_start`, about 83 % on its own), the block's default start and ``--starts``
+   random ones; the time axis is scaled by the 80 Hz angular frequency first (``s' = s / w0``)
+   so the controller's coefficients are of order one. The full-order optimum of the same plant
+   (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it.
 4. Discretisation for the loop rate by the bilinear (Tustin) transform prewarped at 80 Hz, so the
    controller's gain and phase are exact at the disturbance frequency; then the predicted
    closed loop of the discrete controller with the discrete identified model and the one-sample
@@ -86,6 +87,7 @@ LATENCY_SAMPLES = 1.5        # one sample of loop latency + half a sample of zer
 START_LOOP_GAIN = 5.0        # first start: loop gain -5 at 80 Hz, |S| = 1/6 (resonant_start)
 START_DAMPING = 0.02         # first start: damping of the 80 Hz resonator
 START_ROLLOFF_HZ = 400.0     # first start: corner of its third-order roll-off
+ROLLOFF_SPREAD = (0.8, 1.0, 1.25)  # its three poles at these multiples of START_ROLLOFF_HZ
 STARTS = 2                   # random starts of hinfstruct (plus one deterministic start)
 MAX_ITERATIONS = 200         # per start and phase
 SEED = 0
@@ -301,24 +303,27 @@ class DesignWeights:
 def resonant_start(G: control.StateSpace, design: DesignWeights) -> control.StateSpace:
     """The deterministic first start of the optimizer: a resonant controller at 80 Hz.
 
-    ``K0(s) = (a s + b) / (s^2 + 2 z w0 s + w0^2) / (s / wr + 1)^3`` (order 5): a lightly damped
-    resonator (the internal model of the sine, Francis & Wonham 1976, "The internal model
-    principle of control theory") times a third-order roll-off at ``START_ROLLOFF_HZ``; ``a`` and
-    ``b`` make the loop gain at 80 Hz, latency included, equal to ``-START_LOOP_GAIN``, so that
-    ``S(80 Hz) = 1 / (1 + START_LOOP_GAIN)`` with the Nyquist circle of the resonance on the side
+    ``K0(s) = (a s + b) / (s^2 + 2 z w0 s + w0^2) / prod_i (s / (c_i wr) + 1)`` (order 5): a
+    lightly damped resonator (the internal model of the sine, Francis & Wonham 1976, "The
+    internal model principle of control theory") times a third-order roll-off near
+    ``START_ROLLOFF_HZ``; ``a`` and ``b`` make the loop gain at 80 Hz, latency included, equal to
+    ``-START_LOOP_GAIN``, so that ``S(80 Hz) = 1 / (1 + START_LOOP_GAIN)`` with the Nyquist circle of the resonance on the side
     away from the critical point +1 of the positive-feedback loop.
     """
     w0, z = design.w0, START_DAMPING
     i1 = G.input_labels.index(CONTROL)
     g1 = complex(np.asarray(G(1j * w0)).reshape(1, -1)[0, i1])
     wr = 2 * np.pi * START_ROLLOFF_HZ
-    rolloff = 1.0 / (1j * w0 / wr + 1.0) ** 3
+    rolloff = np.prod([1.0 / (1j * w0 / (c * wr) + 1.0) for c in ROLLOFF_SPREAD])
     latency = complex(np.asarray(design.latency(1j * w0)).ravel()[0])
     wanted = -START_LOOP_GAIN / (g1 * latency * rolloff)   # K0(j w0)
     numerator = wanted * 2j * z * w0**2                   # a j w0 + b at s = j w0
     a, b = numerator.imag / w0, numerator.real
     resonator = control.tf([a, b], [1.0, 2 * z * w0, w0**2])
-    return control.ss(resonator * control.tf([1.0], [1.0 / wr, 1.0]) ** 3)
+    lowpass = control.tf([1.0], [1.0])
+    for c in ROLLOFF_SPREAD:  # distinct poles: the block's sections need a non-defective A
+        lowpass = lowpass * control.tf([1.0], [1.0 / (c * wr), 1.0])
+    return control.ss(resonator * lowpass)
 
 
 def _matrices(sys: control.StateSpace) -> tuple[np.ndarray, ...]:
