@@ -307,8 +307,8 @@ def resonant_start(G: control.StateSpace, design: DesignWeights) -> control.Stat
     lightly damped resonator (the internal model of the sine, Francis & Wonham 1976, "The
     internal model principle of control theory") times a third-order roll-off near
     ``START_ROLLOFF_HZ``; ``a`` and ``b`` make the loop gain at 80 Hz, latency included, equal to
-    ``-START_LOOP_GAIN``, so that ``S(80 Hz) = 1 / (1 + START_LOOP_GAIN)`` with the Nyquist circle of the resonance on the side
-    away from the critical point +1 of the positive-feedback loop.
+    ``-START_LOOP_GAIN``, so that ``S(80 Hz) = 1 / (1 + START_LOOP_GAIN)`` with the Nyquist circle
+    of the resonance on the side away from the critical point +1 of the positive-feedback loop.
     """
     w0, z = design.w0, START_DAMPING
     i1 = G.input_labels.index(CONTROL)
