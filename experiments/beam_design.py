@@ -42,7 +42,7 @@ What it does, in order (each step is a section of ``main`` below):
    weights, gammas and predictions as metrics; figure ``beam_design.png`` (Bode magnitude of the
    plant, controller and loop gain; sensitivity against ``1 / Wp``).
 
-Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 2] [--rig beam]``.
+Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 0] [--rig beam]``.
 """
 
 from __future__ import annotations
@@ -88,8 +88,8 @@ START_LOOP_GAIN = 5.0        # first start: loop gain -5 at 80 Hz, |S| = 1/6 (re
 START_DAMPING = 0.02         # first start: damping of the 80 Hz resonator
 START_ROLLOFF_HZ = 400.0     # first start: corner of its third-order roll-off
 ROLLOFF_SPREAD = (0.8, 1.0, 1.25)  # its three poles at these multiples of START_ROLLOFF_HZ
-STARTS = 2                   # random starts of hinfstruct (plus one deterministic start)
-MAX_ITERATIONS = 200         # per start and phase
+STARTS = 0                   # random starts, besides the resonant and the default start
+MAX_ITERATIONS = 60          # per start and phase (about 1.5 s of CPU each here)
 SEED = 0
 MODEL_NAME = "beam14"        # the identified model's name in a beam-identify run
 CONTROL, DISTURBANCE, SENSOR = "act1", "act2", "sensor"
