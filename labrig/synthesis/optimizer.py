@@ -56,7 +56,7 @@ import scipy.optimize
 
 from labrig.errors import LabrigError
 from labrig.synthesis.blocks import Tunable
-from labrig.synthesis.hinfnorm import hinfnorm
+from labrig.synthesis.hinfnorm import FrequencyResponse, hinfnorm
 from labrig.synthesis.lft import (
     ClosedLoop,
     Interconnection,
@@ -271,8 +271,17 @@ class Objective:
         g = self._theta_gradient(theta, cl.eigen_gradient(vl[:, i], vr[:, i], lam[i]))
         return float(measure[i]), g
 
-    def _norm(self, cl: ClosedLoop) -> tuple[float, float]:
-        gamma, omega = hinfnorm(cl.statespace(), tol=self.options.norm_tol, omega0=self.omega_hint)
+    def _response(self, cl: ClosedLoop) -> FrequencyResponse:
+        """The closed loop's frequency response, factorised once for the norm and the cheap
+        lower bounds at remembered peaks."""
+        return FrequencyResponse.from_arrays(cl.Acl, cl.Bcl, cl.Ccl, cl.Dcl, self.parts.dt)
+
+    def _unstable(self, fr: FrequencyResponse) -> bool:
+        lam = fr.poles
+        return bool(np.any(np.abs(lam) >= 1.0 if self.discrete else lam.real >= 0.0))
+
+    def _norm(self, fr: FrequencyResponse) -> tuple[float, float]:
+        gamma, omega = hinfnorm(fr, tol=self.options.norm_tol, omega0=self.omega_hint)
         return float(gamma), float(omega)
 
     def _peak_gradients(
@@ -300,14 +309,14 @@ class Objective:
         cl = self.close(theta)
         if cl is None or not np.all(np.isfinite(cl.Acl)):
             return np.inf, np.zeros(theta.size)
+        fr = self._response(cl)
         if np.isfinite(bound) and self.peaks:
-            lam = np.linalg.eigvals(cl.Acl)
-            if np.any(np.abs(lam) >= 1.0 if self.discrete else lam.real >= 0.0):
+            if self._unstable(fr):
                 return np.inf, np.zeros(theta.size)
-            lower = max(self._sigma(cl, w) for w in self.peaks[-4:])
+            lower = float(np.max(fr.sigma_max(np.array(self.peaks[-4:]))))
             if lower >= bound:
                 return lower, None
-        gamma, omega = self._norm(cl)
+        gamma, omega = self._norm(fr)
         if not np.isfinite(gamma):
             return np.inf, np.zeros(theta.size)
         if np.isfinite(omega) and omega > 0:
@@ -327,8 +336,9 @@ class Objective:
         self.peaks.append(omega)
         del self.peaks[:-8]
 
-    def _sigma(self, cl: ClosedLoop, omega: float) -> float:
-        return float(np.linalg.svd(cl.response(omega)[0], compute_uv=False)[0])
+    @staticmethod
+    def _sigma(fr: FrequencyResponse, omega: float) -> float:
+        return float(fr.sigma_max(omega)[0])
 
     def frozen_gradient(self, theta: np.ndarray, omegas: Sequence[float]) -> np.ndarray | None:
         """Gradient of ``max_k sigma_max(T(j omega_k))`` over the given frequencies (the active
@@ -358,7 +368,8 @@ class Objective:
         cl = self.close(theta)
         if cl is None:
             return []
-        gamma, omega = self._norm(cl)
+        fr = self._response(cl)
+        gamma, omega = self._norm(fr)
         if not np.isfinite(gamma):
             return []
         grads = self._peak_gradients(cl, theta, omega, gamma)
@@ -367,7 +378,7 @@ class Objective:
             if not (np.isfinite(w) and w > 0) or abs(w - omega) <= 1e-3 * max(omega, 1e-12):
                 continue
             res = scipy.optimize.minimize_scalar(
-                lambda lw: -self._sigma(cl, float(np.exp(lw))),
+                lambda lw: -self._sigma(fr, float(np.exp(lw))),
                 bounds=(np.log(w) - 0.05, np.log(w) + 0.05),
                 method="bounded",
                 options={"xatol": 1e-7},
