@@ -28,10 +28,10 @@ What it does, in order (each step is a section of ``main`` below):
    and the real beam have more), from spillover.
 3. ``hinfstruct`` (:mod:`labrig.synthesis`) tunes a 5th-order state-space controller
    (:class:`~labrig.synthesis.StateSpaceBlock`) from a resonant controller at 80 Hz
-   (:func:`resonant_start`, about 83 % on its own), the block's default start and ``--starts``
-   random ones; the time axis is scaled by the 80 Hz angular frequency first (``s' = s / w0``)
-   so the controller's coefficients are of order one. The full-order optimum of the same plant
-   (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it.
+   (:func:`resonant_start`, about 83 % on its own, the block's deterministic start) and
+   ``--starts`` random ones; the time axis is scaled by the 80 Hz angular frequency first
+   (``s' = s / w0``) so the controller's coefficients are of order one. The full-order optimum
+   of the same plant (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it.
 4. Discretisation for the loop rate by the bilinear (Tustin) transform prewarped at 80 Hz, so the
    controller's gain and phase are exact at the disturbance frequency; then the predicted
    closed loop of the discrete controller with the discrete identified model and the one-sample
@@ -42,7 +42,7 @@ What it does, in order (each step is a section of ``main`` below):
    weights, gammas and predictions as metrics; figure ``beam_design.png`` (Bode magnitude of the
    plant, controller and loop gain; sensitivity against ``1 / Wp``).
 
-Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 0] [--rig beam]``.
+Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 1] [--rig beam]``.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ START_LOOP_GAIN = 5.0        # first start: loop gain -5 at 80 Hz, |S| = 1/6 (re
 START_DAMPING = 0.02         # first start: damping of the 80 Hz resonator
 START_ROLLOFF_HZ = 400.0     # first start: corner of its third-order roll-off
 ROLLOFF_SPREAD = (0.8, 1.0, 1.25)  # its three poles at these multiples of START_ROLLOFF_HZ
-STARTS = 0                   # random starts, besides the resonant and the default start
+STARTS = 1                   # random starts, besides the resonant start (2 starts: 2 cores)
 MAX_ITERATIONS = 60          # per start and phase (about 1.5 s of CPU each here)
 SEED = 0
 MODEL_NAME = "beam14"        # the identified model's name in a beam-identify run
@@ -169,12 +169,10 @@ def main(argv: list[str] | None = None) -> int:
 
         # --- 3. hinfstruct (time axis scaled by w0), and the full-order reference ---------------
         Ps = time_scaled(P, w0)
-        block = StateSpaceBlock(ORDER, 1, 1, pole_range_rad_s=(0.2, 5.0))
-        K_start = resonant_start(G, design)
-        start = block.pack(**dict(zip("ABCD", _matrices(time_scaled(K_start, w0)), strict=True)))
+        block = ResonantBlock(time_scaled(resonant_start(G, design), w0))
         t_syn = time.monotonic()
         result = hinfstruct(Ps, block, nmeas=1, ncon=1, starts=args.starts, seed=args.seed,
-                            workers=args.workers, initial=[start],
+                            workers=args.workers,
                             options=Options(max_iterations=args.max_iterations))
         synthesis_s = time.monotonic() - t_syn
         K = time_scaled(result.controller, 1.0 / w0)
@@ -298,6 +296,21 @@ class DesignWeights:
                               disturbances=[DISTURBANCE, "ref"],
                               control_penalty={CONTROL: self.Wu})
         return aug.P
+
+
+class ResonantBlock(StateSpaceBlock):
+    """The 5th-order tunable state-space block whose deterministic start (``default_params``) is
+    the resonant controller ``start`` (time-scaled), instead of the zero controller.
+
+    Example: ``ResonantBlock(time_scaled(resonant_start(G, design), w0)).n_params`` is 11."""
+
+    def __init__(self, start: control.StateSpace):
+        super().__init__(ORDER, 1, 1, pole_range_rad_s=(0.2, 5.0))
+        self._start = self.pack(**dict(zip("ABCD", _matrices(start), strict=True)))
+
+    def default_params(self) -> np.ndarray:
+        """The resonant controller's parameters."""
+        return self._start.copy()
 
 
 def resonant_start(G: control.StateSpace, design: DesignWeights) -> control.StateSpace:
