@@ -117,3 +117,19 @@ def test_augmented_plant_matches_interconnect():
         augmented_plant(G, ["act01"], ["sen99"], {"sen01": 1.0})
     with pytest.raises(ValueError, match="disturbances"):
         augmented_plant(G[:, :3], ["act01", "act02", "act03"], ["sen01"], {"sen01": 1.0})
+
+
+def test_a_plant_with_d22_gets_the_level_of_its_d22_free_equivalent():
+    """A feedthrough D22 from u to y is a loop transformation: the optimal level does not change,
+    and the controller returned for P must achieve it on P itself (recomputed norm)."""
+    A = np.array([[-0.5, 1.0], [-1.0, -0.5]])
+    B = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 0.5]])  # [w1 w2 | u]
+    C = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])  # [z1 z2 | y]
+    D0 = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    D = D0.copy()
+    D[2, 2] = 0.7
+    with_d22 = hinfsyn_reference(control.ss(A, B, C, D), 1, 1)
+    without = hinfsyn_reference(control.ss(A, B, C, D0), 1, 1)
+    assert with_d22.gamma == pytest.approx(without.gamma, rel=1e-5)
+    closed = control.ss(A, B, C, D).lft(with_d22.controller, 1, 1)
+    assert hinfnorm(closed)[0] == pytest.approx(with_d22.gamma, rel=1e-6)

@@ -160,9 +160,13 @@ class Interconnection:
         """
         if self.has_d22:
             m = Kt.shape[1]
-            Mr = np.eye(m) - self.D22t @ Kt
-            if np.linalg.cond(Mr) > 1e12:
+            nk = self.nk
+            # I - D22t Kt is block lower triangular with identity in its first block: the loop is
+            # well posed exactly when its last block, I - D22 Dk, is invertible (large controller
+            # C entries make the whole matrix ill conditioned without any loss of well-posedness).
+            if np.linalg.cond(np.eye(m - nk) - self.parts.D22 @ Kt[nk:, nk:]) > 1e12:
                 raise ValueError("the loop is not well posed: I - D22 Dk is singular")
+            Mr = np.eye(m) - self.D22t @ Kt
             R = np.linalg.inv(Mr)
             L = np.linalg.inv(np.eye(Kt.shape[0]) - Kt @ self.D22t)
             KR = Kt @ R

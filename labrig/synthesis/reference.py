@@ -199,7 +199,7 @@ def hinfsyn_reference(
     def undo_d22(K0: control.StateSpace) -> control.StateSpace:
         if not np.any(D22):
             return K0
-        return control.feedback(K0, control.ss(D22), sign=-1)
+        return control.feedback(K0, control.ss([], [], [], D22), sign=-1)
 
     if method not in ("auto", "sb10ad", "riccati"):
         raise ValueError(f"method must be 'auto', 'sb10ad' or 'riccati', got {method!r}")
