@@ -216,9 +216,13 @@ def main(argv: list[str] | None = None) -> int:
           f"1/{MAX_SENSITIVITY:g} elsewhere; Wd band-pass at {FREQUENCY_HZ:g} Hz x "
           f"{DISTURBANCE_V:g} V; Wu 1 -> 100 over {ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per "
           f"{u_max:g} V; latency {LATENCY_SAMPLES:g} samples (Pade)")
-    print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, full-order optimum "
+    print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, full-order reference "
           f"{gamma_ref:.4g}, ratio {ratio:.3f}); starts: "
           + ", ".join(f"{s.gamma:.4g}" for s in result.info))
+    if ratio < 1:
+        print("  note: the 5th-order gamma is below the full-order reference's verified gamma, so "
+              "the reference solver did not reach the full-order optimum on this plant; the "
+              "optimum lies at or below the 5th-order gamma")
     print("  controller poles (Hz): "
           + ", ".join(t for t in map(_pole_text, np.linalg.eigvals(np.asarray(K.A))) if t))
     print(f"  discretised: Tustin prewarped at {FREQUENCY_HZ:g} Hz, {rate:g} Hz; closed loop with "
