@@ -389,6 +389,23 @@ class FrequencyResponse:
         return np.linalg.norm(self._ct, axis=0) * np.linalg.norm(self._bt, axis=1) / dist
 
 
+def _top_singular(G: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Top singular value (K,) and unit singular vectors ``u`` (K, p), ``v`` (K, m) with
+    ``G v = sigma u`` of each matrix of a stack (K, p, m): a row or a column in closed form (its
+    norm and direction, no LAPACK call), otherwise one batched SVD."""
+    K, p, m = G.shape
+    if min(p, m) != 1:
+        U, S, Vh = np.linalg.svd(G)
+        return S[:, 0], U[:, :, 0], Vh[:, 0, :].conj()
+    sigma = np.sqrt(np.einsum("kij,kij->k", G.real, G.real)
+                    + np.einsum("kij,kij->k", G.imag, G.imag))
+    safe = np.where(sigma > 0.0, sigma, 1.0)
+    unit = np.ones((K, 1), dtype=complex)
+    if m == 1:
+        return sigma, G[:, :, 0] / safe[:, None], unit
+    return sigma, unit, G[:, 0, :].conj() / safe[:, None]
+
+
 def _sigma_max(G: np.ndarray) -> np.ndarray:
     """Largest singular value of each matrix of a stack (K, p, m): (K,)."""
     K, p, m = G.shape
@@ -514,6 +531,10 @@ class _Peak:
         self.fr = fr
         self.dt = fr.dt
         self.wmax = math.pi if fr.dt else math.inf
+        # continuous time: far above every pole G(j w) = D + O(|p| / w) tends monotonically to
+        # D, whose sigma_max the caller compares anyway, so a candidate climbing towards a value
+        # below it there is stopped (set by the caller: frequency above which, and sigma_max(D))
+        self.tail = (math.inf, 0.0)
         # sigma_max is quadratic at a smooth peak: a step below sqrt(tol / 10) of the peak's
         # half-width changes it by less than tol / 10
         self.step_tol = math.sqrt(0.1 * tol)
@@ -531,10 +552,9 @@ class _Peak:
 
     @staticmethod
     def _top_and_slope(G: np.ndarray, dG: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        U, S, Vh = np.linalg.svd(G)
-        # Re(u^H dG v) with u = U[:, :, 0], v = conj(Vh[:, 0, :])
-        slope = np.einsum("ki,kij,kj->k", U[:, :, 0].conj(), dG, Vh[:, 0, :].conj()).real
-        return S[:, 0], slope
+        sigma, u, v = _top_singular(G)
+        # Re(u^H dG v)
+        return sigma, np.einsum("ki,kij,kj->k", u.conj(), dG, v).real
 
     def values_and_slopes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``sigma_max`` and ``d sigma_max / d w`` at internal frequencies ``w`` (K,)."""
@@ -576,6 +596,7 @@ class _Peak:
         with np.errstate(divide="ignore", invalid="ignore"):
             for _ in range(iters):
                 step = np.minimum(np.maximum(-g / curv, -step_max), step_max)
+                step[(w > self.tail[0]) & (g > 0.0) & (f <= self.tail[1])] = 0.0
                 wn = np.minimum(np.maximum(w + step, 0.0), self.wmax)
                 dw = wn - w
                 if not (np.abs(dw) > self.step_tol * np.sqrt(f / -curv)).any():
@@ -583,8 +604,13 @@ class _Peak:
                 fn, gn = self.values_and_slopes(wn)
                 ok = fn >= f
                 sec = (gn - g) / dw
-                curv = np.where(ok, np.where(sec < 0.0, sec, 2.0 * curv), 4.0 * curv)
-                step_max = np.where(ok, step_max, 0.5 * np.abs(dw))
+                # an accepted step in a convex stretch (the peak is further on) halves the
+                # curvature, i.e. doubles the next step; a rejected one quarters the step
+                curv = np.where(ok, np.where(sec < 0.0, sec, 0.5 * curv), 4.0 * curv)
+                # a trust region on the step: halved after a failure, doubled after a full
+                # accepted step (a warm start far down a broad peak gets there in a few steps)
+                grow = np.where(np.abs(dw) >= 0.999 * step_max, 2.0 * step_max, step_max)
+                step_max = np.where(ok, grow, 0.5 * np.abs(dw))
                 w = np.where(ok, wn, w)
                 f = np.where(ok, fn, f)
                 g = np.where(ok, gn, g)
@@ -666,6 +692,8 @@ def _hinfnorm(
         return d_norm, 0.0
 
     peak = _Peak(fr, tol)
+    if not dt:
+        peak.tail = (10.0 * float(np.max(np.abs(poles))), d_norm)
     # --- candidates: pole frequencies, zero (and Nyquist), warm start
     upper = poles.imag >= 0.0
     cp = poles[upper]
@@ -696,10 +724,22 @@ def _hinfnorm(
             w0 = np.minimum(w0 * dt, math.pi)
         cw.append(w0)
         ch.append(np.full(w0.size, typical))
+        warm = w0.size
+    else:
+        warm = 0
     cw = np.concatenate(cw)
     ch = np.concatenate(ch)
     sel, cf, cg = peak.screened_values_and_slopes(cw, _KEEP)
-    best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
+    keep = _KEEP
+    if warm and A.shape[0] < ARNOLDI_MIN_STATES and sel.size == cw.size:
+        # warm start of a small system: refine only the candidates that start at least as high
+        # as the warm start (the Newton iterations last as long as the slowest candidate); a
+        # higher peak elsewhere is found by the dense Hamiltonian test below
+        keep = max(_KEEP, float(np.max(cf[-warm:])) / max(float(np.max(cf)), 1e-300))
+    best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg, keep)
+    if keep > _KEEP and not dt and d_norm >= best_f * (1.0 - 1e-6):
+        # the level test is ill conditioned next to sigma_max(D): refine every candidate
+        best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
     if best_f == 0.0 and d_norm == 0.0:
         # G vanishes at every candidate: look on a grid before concluding that G = 0
         if dt:
