@@ -124,3 +124,19 @@ def test_arguments_are_checked():
         pem(data, 2, method="bfgs")
     with pytest.raises(TypeError, match="IdData"):
         pem(np.zeros((200, 2)), 2)
+
+
+def test_an_unstable_initial_predictor_gain_is_shrunk_until_the_predictor_is_stable():
+    """The prediction refinement needs a stable predictor A - K C to start from."""
+    A = np.array([[0.9, 0.3], [-0.3, 0.9]])  # stable, |lambda| = 0.95
+    C = np.array([[1.0, 0.0]])
+    K = np.array([[4.0], [0.0]])  # A - K C has an eigenvalue near -3: unstable
+    assert np.max(np.abs(np.linalg.eigvals(A - K @ C))) > 1
+    K_stable = pem_module._stable_predictor_gain(A, C, K)
+    assert np.max(np.abs(np.linalg.eigvals(A - K_stable @ C))) < 1
+    scale = K_stable[0, 0] / K[0, 0]
+    assert scale in 0.5 ** np.arange(8)
+    # the largest such scale: twice as much would not be stable
+    assert np.max(np.abs(np.linalg.eigvals(A - 2 * scale * K @ C))) >= 1
+    good = np.array([[0.2], [0.1]])
+    np.testing.assert_array_equal(pem_module._stable_predictor_gain(A, C, good), good)

@@ -475,7 +475,8 @@ def pem(
         # part is already consistent for open-loop data, and K then starts from the two-stage
         # estimate on its residuals, so the harder, noise-coupled problem starts close by
         A, _, B, C, D, _, x0 = _unpack(theta, st_oe)
-        K0 = _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0])
+        K0 = _stable_predictor_gain(
+            A, C, _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0]))
         st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0)
         theta_pe = _pack(st, theta[:st.n_modal], B, C, D, K0, x0)
         theta, prob, sol = _minimise(u, y, st, theta_pe, **options)
@@ -489,6 +490,16 @@ def pem(
     cov = e_units.T @ e_units / e_units.shape[0]
     return PemResult(sys, K / sy[None, :], x0, prob.history, init, focus, str(sol.message),
                      int(sol.njev or 0), cov)
+
+
+def _stable_predictor_gain(A: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``K`` halved until the one-step predictor ``A - K C`` is stable (``K = 0`` at worst: the
+    output-error optimum's ``A`` is stable), so the prediction refinement starts from a predictor
+    whose Jacobian exists."""
+    for scale in 0.5 ** np.arange(8):
+        if np.max(np.abs(np.linalg.eigvals(A - scale * K @ C))) < 1.0:
+            return scale * K
+    return np.zeros_like(K)
 
 
 def _pack(st: _Structure, modal, B, C, D, K, x0) -> np.ndarray:
