@@ -723,7 +723,9 @@ def _hinfnorm(
         if dt:
             w0 = np.minimum(w0 * dt, math.pi)
         cw.append(w0)
-        ch.append(np.full(w0.size, typical))
+        # length scale of a warm start: its distance to the nearest pole (on which G varies)
+        logp = np.log(poles) if dt else poles
+        ch.append(np.maximum(np.min(np.abs(1j * w0[:, None] - logp[None, :]), axis=1), typical))
         warm = w0.size
     else:
         warm = 0
