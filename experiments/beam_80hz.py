@@ -48,7 +48,7 @@ from labrig.live import LIVE_MODES
 from labrig.loop import run_loop
 from labrig.modelfile import load_statespace
 from labrig.rig import Rig
-from labrig.store import iter_run_files, open_run
+from labrig.store import newest_run, open_run
 
 # --- parameters ---------------------------------------------------------------------------------
 FREQUENCY_HZ = 80.0     # the disturbance, between the 2nd and 3rd bending modes
@@ -237,18 +237,6 @@ def load_controller(source: str | Path) -> object:
     return load_statespace(text)
 
 
-def newest_run(out: Path, experiment: str) -> Path | None:
-    """The newest completed run of ``experiment`` in the folder ``out`` (by run id), or None."""
-    found = []
-    if out.is_dir():
-        for path in iter_run_files(out):
-            try:
-                with open_run(path) as run:
-                    if run.experiment == experiment and run.status == "completed":
-                        found.append((run.run_id, path))
-            except LabrigError:
-                continue
-    return max(found)[1] if found else None
 
 
 def _newest_run(out: Path, experiment: str, command: str) -> Path:

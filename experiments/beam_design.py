@@ -58,11 +58,11 @@ import numpy as np
 
 from labrig.calibration import find_calibration, load_calibration
 from labrig.errors import LabrigError
-from labrig.experiment import Experiment
+from labrig.experiment import CalibrationOnly, Experiment
 from labrig.ident import d2c
 from labrig.live import LIVE_MODES
 from labrig.modelfile import load_statespace
-from labrig.store import iter_run_files, open_run
+from labrig.store import newest_run, open_run
 from labrig.synthesis import (
     Options,
     StateSpaceBlock,
@@ -95,18 +95,6 @@ MODEL_NAME = "beam14"        # the identified model's name in a beam-identify ru
 CONTROL, DISTURBANCE, SENSOR = "act1", "act2", "sensor"
 
 
-@dataclass
-class CalibrationOnly:
-    """The calibration as the run's "rig": recorded in the run file's metadata; a design study
-    opens no hardware, so there is nothing to stop."""
-
-    name: str
-    calibration_path: str
-    calibration_text: str
-    sinks: list
-
-    def safe_stop(self) -> None:
-        """Nothing to stop: no DAQ or amplifier is open."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -460,18 +448,6 @@ def load_model(source: str | Path) -> control.StateSpace:
     return load_statespace(text)
 
 
-def newest_run(out: Path, experiment: str) -> Path | None:
-    """The newest completed run of ``experiment`` in the folder ``out`` (by run id), or None."""
-    found = []
-    if out.is_dir():
-        for path in iter_run_files(out):
-            try:
-                with open_run(path) as run:
-                    if run.experiment == experiment and run.status == "completed":
-                        found.append((run.run_id, path))
-            except LabrigError:
-                continue
-    return max(found)[1] if found else None
 
 
 def _pole_text(p: complex) -> str:

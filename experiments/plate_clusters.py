@@ -30,7 +30,6 @@ import argparse
 import sys
 import time
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import control
@@ -39,7 +38,7 @@ import rerun as rr
 
 from labrig import clusters as cl
 from labrig.calibration import find_calibration, load_calibration
-from labrig.experiment import Experiment
+from labrig.experiment import CalibrationOnly, Experiment
 from labrig.live import LIVE_MODES
 from labrig.models import hankel_singular_values, plant_from_calibration
 
@@ -55,18 +54,6 @@ QUICK_MODES = 12              # --quick: modes of the plant model
 QUICK_STARTS = 10             # --quick: starts per k
 
 
-@dataclass
-class CalibrationOnly:
-    """The calibration as the run's "rig": recorded in the run file's metadata; no hardware is
-    opened by a model study, so there is nothing to stop."""
-
-    name: str
-    calibration_path: str
-    calibration_text: str
-    sinks: list
-
-    def safe_stop(self) -> None:
-        """Nothing to stop: no DAQ or amplifier is open."""
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,7 +32,6 @@ import argparse
 import sys
 import time
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import control
@@ -40,7 +39,7 @@ import numpy as np
 
 from labrig import analysis
 from labrig.calibration import find_calibration, load_calibration
-from labrig.experiment import Experiment
+from labrig.experiment import CalibrationOnly, Experiment
 from labrig.live import LIVE_MODES
 from labrig.models import (
     balanced_realization,
@@ -62,18 +61,6 @@ QUICK_MODES = 12            # --quick: modes kept by the modal truncation
 QUICK_ORDER = 12            # --quick: states kept by the balanced truncation
 
 
-@dataclass
-class CalibrationOnly:
-    """The calibration as the run's "rig": recorded in the run file's metadata; no hardware is
-    opened by a model study, so there is nothing to stop."""
-
-    name: str
-    calibration_path: str
-    calibration_text: str
-    sinks: list
-
-    def safe_stop(self) -> None:
-        """Nothing to stop: no DAQ or amplifier is open."""
 
 
 def main(argv: list[str] | None = None) -> int:

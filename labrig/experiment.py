@@ -48,6 +48,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -69,6 +70,29 @@ VERSIONED = {
     "h5py": "h5py",
     "rerun_sdk": "rerun-sdk",
 }
+
+
+@dataclass
+class CalibrationOnly:
+    """A calibration standing in for the rig of a model or design study: the run file records it
+    (name, file, text) like any rig's, and since no DAQ or amplifier is open there is nothing to
+    stop.
+
+    Example::
+
+        >>> from labrig.calibration import find_calibration, load_calibration
+        >>> cal = load_calibration(find_calibration("plate"))
+        >>> CalibrationOnly(cal.name, str(cal.path), cal.text, []).name
+        'plate'
+    """
+
+    name: str
+    calibration_path: str
+    calibration_text: str
+    sinks: list
+
+    def safe_stop(self) -> None:
+        """Nothing to stop: no DAQ or amplifier is open."""
 
 
 class RunTerminated(KeyboardInterrupt):

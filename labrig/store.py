@@ -789,3 +789,20 @@ def iter_run_files(folder: str | Path) -> Iterator[Path]:
     folder = Path(folder)
     found = set(folder.glob("*/run.h5")) | set(folder.glob("*.h5"))
     yield from sorted(found)
+
+
+def newest_run(folder: str | Path, experiment: str) -> Path | None:
+    """The newest completed run of ``experiment`` in ``folder`` (by start time, to the
+    microsecond; run ids only resolve seconds), or None.
+
+    Files that cannot be read as run files are passed over.
+    """
+    found = []
+    for path in iter_run_files(folder):
+        try:
+            with open_run(path) as run:
+                if run.experiment == experiment and run.status == "completed":
+                    found.append((run.start_time, run.run_id, path))
+        except LabrigError:
+            continue
+    return max(found)[2] if found else None
