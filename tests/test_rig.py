@@ -158,9 +158,6 @@ def test_plant_from_a_model_file_is_reordered_to_the_channel_map(tmp_path: Path)
 
 
 def test_plant_source_fem_asks_labrig_models(tmp_path: Path) -> None:
-    models = pytest.importorskip("labrig.models", reason="labrig.models (issue 4) not installed")
-    if not hasattr(models, "plant_from_calibration"):
-        pytest.skip("labrig.models has no plant_from_calibration yet")
     data = shipped("beam")
     data["plant"] = {"source": "fem", "structure": {"kind": "beam", "n_elements": 20},
                      "reduction": {"n_modes": 4}}
