@@ -43,8 +43,7 @@ import numpy as np
 from labrig import analysis
 from labrig.controllers import StateSpaceController
 from labrig.errors import LabrigError
-from labrig.experiment import Experiment
-from labrig.live import LIVE_MODES
+from labrig.experiment import Experiment, add_run_arguments
 from labrig.loop import run_loop
 from labrig.modelfile import load_statespace
 from labrig.rig import Rig
@@ -74,9 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="run beam-identify and beam-design first (into --out), then the test")
     parser.add_argument("--rig", default="beam", help="rig name or calibration file (beam)")
     parser.add_argument("--backend", default=None, help="override the DAQ backend (e.g. sim)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", choices=LIVE_MODES, default="save",
-                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--paced", action="store_true",
                         help="follow the wall clock (default: as fast as the simulator runs)")
     parser.add_argument("--frequency", type=float, default=FREQUENCY_HZ,
@@ -235,8 +232,6 @@ def load_controller(source: str | Path) -> object:
                               f"(controllers: {sorted(controllers) or 'none'}); is it a "
                               "beam-design run?")
     return load_statespace(text)
-
-
 
 
 def _newest_run(out: Path, experiment: str, command: str) -> Path:

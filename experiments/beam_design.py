@@ -58,9 +58,8 @@ import numpy as np
 
 from labrig.calibration import find_calibration, load_calibration
 from labrig.errors import LabrigError
-from labrig.experiment import CalibrationOnly, Experiment
+from labrig.experiment import CalibrationOnly, Experiment, add_run_arguments
 from labrig.ident import d2c
-from labrig.live import LIVE_MODES
 from labrig.modelfile import load_statespace
 from labrig.store import newest_run, open_run
 from labrig.synthesis import (
@@ -95,8 +94,6 @@ MODEL_NAME = "beam14"        # the identified model's name in a beam-identify ru
 CONTROL, DISTURBANCE, SENSOR = "act1", "act2", "sensor"
 
 
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="labrig run beam-design",
                                      description=__doc__.split("\n")[0])
@@ -105,9 +102,7 @@ def main(argv: list[str] | None = None) -> int:
                              "identified model (default: the newest beam-identify run in --out)")
     parser.add_argument("--rig", default="beam",
                         help="rig name or calibration file: loop rate and Act1 limits (beam)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", choices=LIVE_MODES, default="save",
-                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--starts", type=int, default=STARTS,
                         help=f"random starts of hinfstruct ({STARTS})")
     parser.add_argument("--max-iterations", type=int, default=MAX_ITERATIONS,
@@ -446,8 +441,6 @@ def load_model(source: str | Path) -> control.StateSpace:
     if path.suffix == ".h5" and ":" not in path.name:
         raise LabrigError(f"--model: {path} does not exist")
     return load_statespace(text)
-
-
 
 
 def _pole_text(p: complex) -> str:

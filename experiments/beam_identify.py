@@ -38,10 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from labrig.errors import LabrigError
-from labrig.experiment import Experiment
+from labrig.experiment import Experiment, add_run_arguments
 from labrig.ident import IdData, modal_table, multisine, pem
 from labrig.ident.validation import compare, frequency_check, residual_test
-from labrig.live import LIVE_MODES
 from labrig.modelfile import load_statespace, save_statespace
 from labrig.rig import Rig
 
@@ -60,9 +59,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--rig", default="beam", help="rig name or calibration file (beam)")
     parser.add_argument("--backend", default=None, help="override the DAQ backend (e.g. sim)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", default="save", choices=LIVE_MODES,
-                        help="Rerun recording: save, spawn, serve or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--order", type=int, default=ORDER, help=f"model order ({ORDER})")
     parser.add_argument("--focus", default="prediction", choices=("prediction", "simulation"),
                         help="PEM criterion (prediction)")

@@ -31,8 +31,7 @@ import numpy as np
 import scipy.signal
 
 from labrig.errors import LabrigError
-from labrig.experiment import Experiment
-from labrig.live import LIVE_MODES
+from labrig.experiment import Experiment, add_run_arguments
 from labrig.rig import Rig
 
 #: The figure's file name in the run folder.
@@ -125,9 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--figure", default=None,
                         help=f"also write the figure (always in the run folder as {FIGURE}) "
                              "to this PNG")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", default="save", choices=LIVE_MODES,
-                        help="live view: save run.rrd (default), spawn, serve or off")
+    add_run_arguments(parser)
     args = parser.parse_args(argv)
     if not (0 < args.f0 < args.f1) or args.period <= 0 or args.periods < 2:
         parser.error("need 0 < --f0 < --f1, --period > 0 and --periods >= 2")

@@ -38,8 +38,7 @@ import rerun as rr
 
 from labrig import clusters as cl
 from labrig.calibration import find_calibration, load_calibration
-from labrig.experiment import CalibrationOnly, Experiment
-from labrig.live import LIVE_MODES
+from labrig.experiment import CalibrationOnly, Experiment, add_run_arguments
 from labrig.models import hankel_singular_values, plant_from_calibration
 
 # --- parameters ---------------------------------------------------------------------------------
@@ -54,17 +53,13 @@ QUICK_MODES = 12              # --quick: modes of the plant model
 QUICK_STARTS = 10             # --quick: starts per k
 
 
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="labrig run plate-clusters",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--rig", default="plate",
                         help="rig name or calibration file whose [plant.*] tables describe the "
                              "plate (plate)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", choices=LIVE_MODES, default="save",
-                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--modes", type=int, default=N_MODES,
                         help=f"modes covered by the measure ({N_MODES})")
     parser.add_argument("--starts", type=int, default=None,

@@ -73,8 +73,7 @@ import numpy as np
 from labrig import analysis
 from labrig.calibration import find_calibration, load_calibration
 from labrig.controllers import StateSpaceController
-from labrig.experiment import Experiment
-from labrig.live import LIVE_MODES
+from labrig.experiment import Experiment, add_run_arguments
 from labrig.loop import run_loop
 from labrig.models import plant_from_calibration
 from labrig.rig import Rig
@@ -122,9 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--rig", default="plate", help="rig name or calibration file (plate)")
     parser.add_argument("--backend", default=None, help="override the DAQ backend (e.g. sim)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", choices=LIVE_MODES, default="save",
-                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--starts", type=int, default=None,
                         help=f"random starts per law ({STARTS})")
     parser.add_argument("--workers", type=int, default=WORKERS,  # --quick: 1

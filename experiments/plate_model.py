@@ -39,8 +39,7 @@ import numpy as np
 
 from labrig import analysis
 from labrig.calibration import find_calibration, load_calibration
-from labrig.experiment import CalibrationOnly, Experiment
-from labrig.live import LIVE_MODES
+from labrig.experiment import CalibrationOnly, Experiment, add_run_arguments
 from labrig.models import (
     balanced_realization,
     export_ansys,
@@ -61,17 +60,13 @@ QUICK_MODES = 12            # --quick: modes kept by the modal truncation
 QUICK_ORDER = 12            # --quick: states kept by the balanced truncation
 
 
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="labrig run plate-model",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--rig", default="plate",
                         help="rig name or calibration file whose [plant.*] tables describe the "
                              "plate (plate)")
-    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
-    parser.add_argument("--live", choices=LIVE_MODES, default="save",
-                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    add_run_arguments(parser)
     parser.add_argument("--quick", action="store_true",
                         help=f"coarse mesh ({QUICK_MESH} x {QUICK_MESH}) and {QUICK_MODES} modes, "
                              "for tests")

@@ -34,6 +34,7 @@ Example::
 
 from __future__ import annotations
 
+import argparse
 import getpass
 import hashlib
 import inspect
@@ -70,6 +71,14 @@ VERSIONED = {
     "h5py": "h5py",
     "rerun_sdk": "rerun-sdk",
 }
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options every experiment script shares: ``--out`` (the folder of runs) and
+    ``--live`` (the Rerun mode), read by :class:`Experiment` as ``out=args.out, live=args.live``."""
+    parser.add_argument("--out", default="runs", help="folder of runs (runs)")
+    parser.add_argument("--live", choices=LIVE_MODES, default="save",
+                        help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
 
 
 @dataclass
