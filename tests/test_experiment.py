@@ -301,10 +301,14 @@ def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complet
     assert child.stdout is not None
     path = Path(child.stdout.readline().strip())
     assert path.name == "run.h5"
-    for _ in range(200):
+    # the signal must reach the child inside the acquisition: wait (generously, the machine may be
+    # busy) until the live file shows samples
+    deadline = time.monotonic() + 60.0
+    while True:
         with open_run(path) as live:
             if live.streams and live.streams["sensors"].n_samples > 0:
                 break
+        assert time.monotonic() < deadline, "the child wrote no samples within 60 s"
         time.sleep(0.05)
     child.send_signal(signum)
     out, _ = child.communicate(timeout=30)
