@@ -305,9 +305,12 @@ def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complet
     # busy) until the live file shows samples
     deadline = time.monotonic() + 60.0
     while True:
-        with open_run(path) as live:
-            if live.streams and live.streams["sensors"].n_samples > 0:
-                break
+        try:
+            with open_run(path) as live:
+                if live.streams and live.streams["sensors"].n_samples > 0:
+                    break
+        except (KeyError, OSError):
+            pass  # the child is still laying out the file (before SWMR mode): read again
         assert time.monotonic() < deadline, "the child wrote no samples within 60 s"
         time.sleep(0.05)
     child.send_signal(signum)
