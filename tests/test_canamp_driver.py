@@ -4,11 +4,11 @@ validation and software clamping."""
 
 from __future__ import annotations
 
-import time
 import uuid
 
 import numpy as np
 import pytest
+from _canbus import ACK, CMD, EXCHANGE, RELAXED, wait_until
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -16,12 +16,6 @@ from drivers.base import DriverError, Fault, FaultError
 from drivers.canamp import CanAmplifier, SimAmplifierNode, open_amplifier
 from drivers.canamp.protocol import ALL_CHANNELS, AckResult, Command
 from drivers.canamp.traffic import FrameRecorder
-
-CMD, ACK = 0x101, 0x181
-EXCHANGE = ("AmpCommand", "AmpAck")
-#: Supervision times for tests that are not about them: wide enough for a loaded CI machine.
-RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
-           "ack_timeout_s": 0.2}
 
 
 def command(seq, cmd, channel, **payload):
@@ -31,15 +25,6 @@ def command(seq, cmd, channel, **payload):
 def ack(seq, cmd, channel, result=AckResult.OK):
     return ("rx", ACK, {"Sequence": seq, "Command": int(cmd), "Channel": channel,
                         "Result": int(result)})
-
-
-def wait_until(predicate, timeout_s: float = 1.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return bool(predicate())
 
 
 def exchanged(rec: FrameRecorder, since: int, count: int) -> list:

@@ -10,6 +10,7 @@ import uuid
 import can
 import numpy as np
 import pytest
+from _canbus import ACK, CMD, EXCHANGE, RELAXED, wait_until
 from can.interfaces.virtual import VirtualBus
 
 from drivers.base import DriverError, Fault, FaultError
@@ -17,21 +18,6 @@ from drivers.canamp import CanAmplifier, SimAmplifierNode
 from drivers.canamp.protocol import ALL_CHANNELS, AckResult, Command, Protocol
 from drivers.canamp.traffic import FrameRecorder
 from drivers.sim.power import PowerStage
-
-CMD, ACK = 0x101, 0x181
-EXCHANGE = ("AmpCommand", "AmpAck")
-#: Supervision times other than the one a test is about: wide enough for a loaded CI machine.
-RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
-           "ack_timeout_s": 0.2}
-
-
-def wait_until(predicate, timeout_s: float = 1.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return bool(predicate())
 
 
 class Rig:

@@ -4,29 +4,17 @@ through the CAN supervision."""
 
 from __future__ import annotations
 
-import time
 import uuid
 
 import control
 import numpy as np
 import pytest
+from _canbus import RELAXED, wait_until
 
 from drivers.base import ChannelSpec, Fault, FaultError, Timing, TimingMode
 from drivers.canamp import open_amplifier
 from drivers.registry import get
 from drivers.sim import SimDaq
-
-RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
-           "ack_timeout_s": 0.2}
-
-
-def wait_until(predicate, timeout_s: float = 1.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return bool(predicate())
 
 
 def test_the_registry_resolves_canamp_to_this_package():

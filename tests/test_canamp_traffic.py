@@ -8,14 +8,11 @@ import uuid
 
 import can
 import pytest
+from _canbus import RELAXED
 
 from drivers.canamp import CanAmplifier, SimAmplifierNode, open_amplifier
 from drivers.canamp.protocol import Protocol, decode_any, frame_bits
 from drivers.canamp.traffic import TrafficLog, log_path_next_to, show, summarise
-
-#: Supervision times wide enough for a loaded CI machine (these tests are about the log).
-RELAXED = {"status_timeout_s": 0.5, "heartbeat_timeout_s": 1.0, "node_watchdog_s": 1.0,
-           "ack_timeout_s": 0.2}
 
 
 @pytest.mark.parametrize("fmt", ["blf", "asc"])
