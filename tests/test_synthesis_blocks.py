@@ -219,3 +219,86 @@ def test_bad_graph_and_kernel_are_rejected():
         Distributed(grid_graph(1, 2), kernel=StaticGain(2, 1))
     with pytest.raises(TypeError, match="Tunable"):
         Decentralized("p s/(s+fc)", 3)
+
+
+def _sections(blk: StateSpaceBlock, theta: np.ndarray) -> np.ndarray:
+    """theta with its second-order sections sorted by their denominators (pack orders sections
+    by pole type and magnitude; the transfer function does not depend on the order)."""
+    chunks = [theta[p0 : p0 + count] for _, size, p0, count in blk._layout if size == 2]
+    rest = [theta[p0 : p0 + count] for _, size, p0, count in blk._layout if size == 1]
+    chunks.sort(key=lambda c: tuple(np.round(c[:2], 6)))
+    return np.concatenate([*chunks, *rest, theta[blk._d_offset :]])
+
+
+def _poly(poles) -> list[float]:
+    """Section denominator [a0, a1] (or [a0]) of the given poles."""
+    return list(np.real(np.poly(poles))[1:][::-1])
+
+
+# (order, n_out, n_in, denominators of the sections): repeated real, complex, mixed
+POLE_CASES = {
+    "repeated-real": (5, 1, 1, [[-1.0, -1.0], [-2.0 + 3.0j, -2.0 - 3.0j], [-4.0]]),
+    "two-repeated-real": (4, 1, 1, [[-0.5, -0.5], [-3.0, -3.0]]),
+    "complex-pairs": (5, 1, 1, [[-0.1 + 1.0j, -0.1 - 1.0j], [-1 + 5.0j, -1 - 5.0j], [-2.0]]),
+    "mixed-real": (5, 1, 1, [[-0.2 + 2.0j, -0.2 - 2.0j], [-1.0, -1.5], [-6.0]]),
+    "repeated-mimo": (4, 2, 3, [[-2.0, -2.0], [-0.3 + 0.9j, -0.3 - 0.9j]]),
+    "repeated-and-pair": (5, 1, 1, [[-1.0, -2.0], [-3.0, -3.0], [-7.0]]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(POLE_CASES))
+def test_state_space_block_pack_unpack_round_trips(case):
+    """pack(unpack(theta)) gives theta back (up to the order of the sections), also when a
+    section has a repeated real pole (a1^2 = 4 a0, a Jordan block), and unpack(pack(K)) of any
+    realisation of K (random similarity, which perturbs a Jordan block's computed eigenvalues)
+    is the same transfer function, checked against K's own frequency response."""
+    order, n_out, n_in, poles = POLE_CASES[case]
+    blk = StateSpaceBlock(order, n_out=n_out, n_in=n_in)
+    rng = np.random.default_rng(len(case))
+    theta = rng.standard_normal(blk.n_params)
+    for (_, size, p0, _), section in zip(blk._layout, poles, strict=True):
+        theta[p0 : p0 + size] = _poly(section)
+    A, _, _, _ = blk.matrices(theta)
+    expected = np.sort_complex(np.concatenate([np.asarray(s, dtype=complex) for s in poles]))
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A)), expected, atol=1e-6)
+    back = blk.pack(**blk.unpack(theta))
+    np.testing.assert_allclose(_sections(blk, back), _sections(blk, theta), atol=1e-9)
+    G = blk.statespace(theta)
+    for _ in range(3):
+        T = rng.standard_normal((order, order)) + 2 * np.eye(order)
+        Gt = control.similarity_transform(G, T)
+        theta2 = blk.pack(A=Gt.A, B=Gt.B, C=Gt.C, D=Gt.D)
+        G2 = blk.statespace(theta2)
+        for w in (0.05, 0.7, 1.0, 3.0, 40.0):
+            ref = np.asarray(G(1j * w))
+            np.testing.assert_allclose(G2(1j * w), ref, rtol=1e-6,
+                                       atol=1e-9 * np.abs(ref).max())
+        np.testing.assert_allclose(_sections(blk, theta2), _sections(blk, theta), atol=1e-5)
+
+
+def test_state_space_block_packs_the_resonant_start_with_a_double_roll_off_pole():
+    """A resonator times a double and a single real roll-off pole (the beam design's start
+    shape), from python-control's own realisation of the transfer function."""
+    s = control.tf("s")
+    K = control.ss(control.tf([0.3, 2.0], [1.0, 0.04, 1.0]) / (s / 5 + 1) ** 2 / (s / 8 + 1))
+    blk = StateSpaceBlock(5)
+    G = blk.statespace(blk.pack(A=K.A, B=K.B, C=K.C, D=K.D))
+    for w in (0.1, 0.99, 1.0, 5.0, 50.0):
+        np.testing.assert_allclose(complex(G(1j * w)), complex(K(1j * w)), rtol=1e-8)
+    A = blk.unpack(blk.pack(A=K.A, B=K.B, C=K.C, D=K.D))["A"]
+    poles = np.sort_complex(np.linalg.eigvals(A))
+    np.testing.assert_allclose(poles.real[:2], [-8.0, -5.0], rtol=1e-6, atol=0)
+
+
+def test_state_space_block_refuses_what_the_parallel_form_cannot_hold():
+    s = control.tf("s")
+    blk = StateSpaceBlock(5)
+    triple = control.ss(control.tf([1.0, 1.0], [1.0, 0.1, 1.0]) / (s + 3) ** 3)
+    with pytest.raises(ValueError, match="not representable|repeated more than twice"):
+        blk.pack(A=triple.A, B=triple.B, C=triple.C, D=triple.D)
+    # a diagonalisable double pole in a single-output controller: not observable from one output
+    two = StateSpaceBlock(2)
+    with pytest.raises(ValueError, match="unobservable from its first output"):
+        two.pack(A=-np.eye(2), B=[[1.0], [2.0]], C=[[1.0, 1.0]], D=[[0.0]])
+    with pytest.raises(ValueError, match="must have shapes"):
+        blk.pack(A=np.eye(4), B=np.ones((4, 1)), C=np.ones((1, 4)), D=[[0.0]])

@@ -394,10 +394,22 @@ class StateSpaceBlock(Tunable):
     def pack(self, **values: Any) -> np.ndarray:
         """Parameters of the controller ``(A, B, C, D)`` (any realisation of this order).
 
-        Eigenvalues are grouped into sections (complex pairs together, real ones by increasing
-        magnitude); each section's real invariant subspace is then put in observable canonical form
-        relative to the first output. Raises ``ValueError`` when a section is unobservable from the
-        first output.
+        The eigenvalues are grouped into sections (:func:`_group_eigenvalues`: complex pairs,
+        then real ones, near-equal ones always in the same section), and A is block-diagonalised
+        along the sections' invariant subspaces, each the null space of the section's real
+        polynomial evaluated at A (no eigenvectors: a repeated real pole, a Jordan block, has
+        none to span its subspace). Each block is then put in observable canonical form relative
+        to the first output (Kailath 1980, "Linear Systems", sec. 2.1). Raises ``ValueError``
+        when a section is unobservable from the first output, or when sections share an
+        eigenvalue (the split into sections is then not unique).
+
+        Example::
+
+            >>> blk = StateSpaceBlock(order=2)
+            >>> theta = blk.pack(A=[[-1.0, 1.0], [0.0, -1.0]], B=[[0.0], [1.0]], C=[[1.0, 0.0]],
+            ...                  D=[[0.0]])           # 1 / (s + 1)^2: a double real pole
+            >>> theta.tolist()                        # [a0, a1, B, D]
+            [1.0, 2.0, 0.0, 1.0, 0.0]
         """
         A, B, C, D = (np.atleast_2d(np.asarray(values[k], dtype=float)) for k in "ABCD")
         n, m, p = self.n_states, self.n_in, self.n_out
@@ -406,33 +418,38 @@ class StateSpaceBlock(Tunable):
                 f"(A, B, C, D) must have shapes ({n}, {n}), ({n}, {m}), ({p}, {n}), ({p}, {m}), "
                 f"got {A.shape}, {B.shape}, {C.shape}, {D.shape}"
             )
-        lam, V = np.linalg.eig(A)
-        groups = _pair_eigenvalues(lam, self.sections)
+        if not np.all(np.isfinite(A)):
+            raise ValueError("A must be finite")
+        groups = _group_eigenvalues(np.linalg.eigvals(A), self.sections)
+        scale = max(1.0, float(np.linalg.norm(A, 2)))
+        bases = []
+        for poles in groups:
+            # The section's invariant subspace: the null space of its polynomial at A (scaled).
+            M = np.eye(n)
+            for c in np.real(np.poly(poles / scale))[1:]:
+                M = M @ (A / scale) + c * np.eye(n)
+            bases.append(np.linalg.svd(M)[2][n - poles.size :].T)
+        T = np.hstack(bases)
+        if np.linalg.cond(T) > 1e10:
+            raise ValueError(
+                "the controller's sections share an eigenvalue (their invariant subspaces "
+                "overlap): it is not representable in the parallel form"
+            )
+        At = np.linalg.solve(T, A @ T)
+        Bt = np.linalg.solve(T, B)
+        Ct = C @ T
         theta = np.zeros(self.n_params)
-        Winv = np.linalg.inv(V)
-        for (_, size, p0, _), idx in zip(self._layout, groups, strict=True):
-            # Real basis of the invariant subspace of this section.
-            Vs = V[:, idx]
-            if size == 2 and abs(lam[idx[0]].imag) > 0:
-                basis = np.column_stack([Vs[:, 0].real, Vs[:, 0].imag])
-            else:
-                basis = np.real(Vs)
-            # Oblique projection onto the section along the other eigenvectors.
-            proj = np.real(V[:, idx] @ Winv[idx, :])
-            left = np.linalg.lstsq(basis, proj, rcond=None)[0]  # (size, n): left @ basis = I
-            As = left @ A @ basis
-            Bs = left @ B
-            Cs = C @ basis
+        for x0, size, p0, _ in self._layout:
+            sl = slice(x0, x0 + size)
+            As, Bs, Cs = At[sl, sl], Bt[sl, :], Ct[:, sl]
             obs = np.vstack([Cs[0] @ np.linalg.matrix_power(As, k) for k in range(size)])
             if np.linalg.cond(obs) > 1e12:
                 raise ValueError(
                     "a section of the controller is unobservable from its first output"
                 )
-            T = obs
-            Tinv = np.linalg.inv(T)
-            Az = T @ As @ Tinv
-            Bz = T @ Bs
-            Cz = Cs @ Tinv
+            Az = obs @ As @ np.linalg.inv(obs)
+            Bz = obs @ Bs
+            Cz = Cs @ np.linalg.inv(obs)
             if size == 2:
                 theta[p0 : p0 + 2] = [-Az[1, 0], -Az[1, 1]]
             else:
@@ -449,28 +466,39 @@ class StateSpaceBlock(Tunable):
         return {"A": A, "B": B, "C": C, "D": D}
 
 
-def _pair_eigenvalues(lam: np.ndarray, sections: list[int]) -> list[list[int]]:
-    """Indices of ``lam`` for each section: complex conjugate pairs first, then real eigenvalues
-    paired by increasing magnitude, a single real one for a first-order section."""
+def _group_eigenvalues(lam: np.ndarray, sections: list[int]) -> list[np.ndarray]:
+    """The eigenvalues ``lam`` of each section (of sizes ``sections``, second-order ones first).
+
+    Complex conjugate pairs (by increasing magnitude) fill the first second-order sections. A
+    repeated real eigenvalue (a Jordan block: computed as two nearly equal reals, or as a pair
+    with a tiny imaginary part, which counts as a complex pair) keeps a section to itself; the
+    other real eigenvalues, in increasing order, are paired consecutively, the one of largest
+    magnitude going to the first-order section when the order is odd.
+    """
     tol = 1e-9 * max(1.0, float(np.max(np.abs(lam))))
-    complex_up = [i for i in np.argsort(np.abs(lam)) if lam[i].imag > tol]
-    real = [i for i in np.argsort(np.abs(lam)) if abs(lam[i].imag) <= tol]
-    used: set[int] = set()
-    pairs: list[list[int]] = []
-    for i in complex_up:
-        j = min(
-            (k for k in range(lam.size) if k not in used and k != i and lam[k].imag < -tol),
-            key=lambda k: abs(lam[k] - np.conj(lam[i])),
+    upper = sorted((x for x in lam if x.imag > tol), key=abs)
+    if len(upper) != int(np.sum(lam.imag < -tol)):
+        raise ValueError("the controller's complex eigenvalues do not form conjugate pairs")
+    groups = [np.array([x, np.conj(x)]) for x in upper]
+    clusters: list[list[float]] = []
+    for x in sorted(float(x.real) for x in lam if abs(x.imag) <= tol):
+        if clusters and abs(x - clusters[-1][-1]) <= 1e-6 * max(1.0, abs(x)):
+            clusters[-1].append(x)
+        else:
+            clusters.append([x])
+    if any(len(c) > 2 for c in clusters):
+        raise ValueError(
+            "the controller has a real eigenvalue repeated more than twice, which the parallel "
+            "form of second- and first-order sections cannot represent"
         )
-        used.update((i, j))
-        pairs.append([int(i), int(j)])
-    n_second = sections.count(2)
-    while len(pairs) < n_second:
-        if len(real) < 2:
-            raise ValueError("cannot group the controller's eigenvalues into sections")
-        pairs.append([int(real.pop(0)), int(real.pop(0))])
-    if len(pairs) > n_second:
-        raise ValueError("the controller has more complex pairs than second-order sections")
+    groups += [np.array(c, dtype=complex) for c in clusters if len(c) == 2]
+    single = [c[0] for c in clusters if len(c) == 1]
+    last = []
     if sections[-1] == 1:
-        pairs.append([int(real.pop(0))])
-    return pairs
+        if not single:
+            raise ValueError("cannot group the controller's eigenvalues into sections")
+        last = [np.array([single.pop(int(np.argmax(np.abs(single))))], dtype=complex)]
+    groups += [np.array(single[k : k + 2], dtype=complex) for k in range(0, len(single), 2)]
+    if len(groups) != sections.count(2):
+        raise ValueError("the controller has more complex pairs than second-order sections")
+    return groups + last
