@@ -75,6 +75,41 @@ def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bo
     return sys
 
 
+def beam_closed_loop(rng: np.random.Generator) -> control.StateSpace:
+    """A 27-state closed loop like the beam design's: a 7-mode plant (act1, act2 -> sensor) in a
+    random basis, a 2nd-order Pade delay on act1, band-pass disturbance and performance weights
+    at 80 Hz, a control weight with a double pole at 1.5 kHz (nearly defective: the Schur route)
+    and a 5th-order resonant controller; inputs [d, r], outputs [Wp e, Wu u]; time axis scaled
+    by ``w0 = 2 pi 80`` (``s' = s / w0``)."""
+    w0 = 2.0 * math.pi * 80.0
+    wn = 2.0 * math.pi * np.array([18.0, 52.0, 126.0, 250.0, 420.0, 630.0, 900.0])
+    zeta = rng.uniform(0.005, 0.02, wn.size)
+    A = scipy.linalg.block_diag(*[np.array([[0.0, 1.0], [-w * w, -2.0 * z * w]])
+                                  for w, z in zip(wn, zeta, strict=True)])
+    B = np.zeros((2 * wn.size, 2))
+    B[1::2] = rng.standard_normal((wn.size, 2)) * wn[:, None]
+    C = np.zeros((1, 2 * wn.size))
+    C[0, 0::2] = rng.standard_normal(wn.size) * wn
+    T = np.eye(A.shape[0]) + 0.3 * rng.standard_normal(A.shape) / math.sqrt(A.shape[0])
+    Ti = np.linalg.inv(T)
+    G = control.ss(Ti @ A @ T, Ti @ B, C @ T, np.zeros((1, 2)), inputs=["u1", "d2"],
+                   outputs=["y"])
+    s = control.tf("s")
+    delay = control.ss(control.tf(*control.pade(1.5 / 5000.0, 2)), inputs=["u"], outputs=["u1"])
+    Wd = control.ss(40.0 * 0.02 * w0 * s / (s**2 + 0.02 * w0 * s + w0**2), inputs=["d"],
+                    outputs=["d2"])
+    Wp = control.ss(0.5 * (s**2 + 0.2 * w0 * s + w0**2) / (s**2 + 0.005 * w0 * s + w0**2),
+                    inputs=["e"], outputs=["z1"])
+    wa, wb, wr = 2.0 * math.pi * 150.0, 2.0 * math.pi * 1500.0, 2.0 * math.pi * 400.0
+    Wu = control.ss(((s / wa + 1) / (s / wb + 1)) ** 2 / 50.0, inputs=["u"], outputs=["z2"])
+    K = control.ss(-0.002 * w0 * s / (s**2 + 0.04 * w0 * s + w0**2) / (s / wr + 1) ** 3,
+                   inputs=["e"], outputs=["u"])
+    err = control.summing_junction(inputs=["y", "-r"], output="e")
+    cl = control.interconnect([G, delay, Wd, Wp, Wu, K, err], inplist=["d", "r"],
+                              outlist=["z1", "z2"])
+    return control.ss(np.asarray(cl.A) / w0, np.asarray(cl.B) / w0, cl.C, cl.D)
+
+
 def _slycot_openblas() -> ctypes.CDLL | None:
     """The OpenBLAS bundled with slycot's wheel, if it is one (it has its own thread pool)."""
     libdir = Path(slycot.__file__).resolve().parent.parent / "slycot.libs"
@@ -503,6 +538,44 @@ def test_schur_fallback_for_defective_a() -> None:
     G, dG = fr.response_and_derivative(w)
     np.testing.assert_allclose(dG[:, 0, 0], -3j / (1j * w + 1.0) ** 4, rtol=1e-12)
     assert hinfnorm(sys)[0] == pytest.approx(1.0, rel=1e-10)
+
+
+def test_beam_closed_loop_on_the_schur_route() -> None:
+    # the beam design's kind of closed loop (27 states, nearly defective A): Schur route, its
+    # response, frequency derivative and gradient partials against direct solves, AB13DD's norm
+    sys = beam_closed_loop(np.random.default_rng(80))
+    assert sys.nstates == 27
+    fr = FrequencyResponse(sys)
+    assert not fr.modal
+    A, B, C, D = (np.asarray(M) for M in (sys.A, sys.B, sys.C, sys.D))
+    w = np.array([0.0, 0.37, 1.0, 1.9, 11.0])
+    G, dG = fr.response_and_derivative(w)
+    for k, wk in enumerate(w):
+        # normwise: ||A|| ~ 2e5 against eigenvalues of order 1 costs digits on both sides
+        X = np.linalg.solve(1j * wk * np.eye(27) - A, B)
+        direct = C @ X + D
+        assert np.abs(G[k] - direct).max() <= 1e-7 * np.abs(direct).max()
+        direct = -1j * C @ np.linalg.solve(1j * wk * np.eye(27) - A, X)
+        assert np.abs(dG[k] - direct).max() <= 1e-7 * np.abs(direct).max()
+    ref, wref = ab13dd(sys, 1e-11)
+    gamma, omega = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-6
+    assert rel(omega, wref) <= 1e-4
+    sigma, dA, dB, dC, _ = sigma_max_gradient(fr, 1.9)
+
+    def sigma_at(A_: np.ndarray) -> float:
+        Gd = C @ np.linalg.solve(1.9j * np.eye(27) - A_, B) + D
+        return float(np.linalg.svd(Gd, compute_uv=False)[0])
+
+    # so sensitive (a nearly defective pole) that the difference step must be tiny
+    E = np.zeros_like(A)
+    E[0, 0] = h = 1e-8 * max(abs(A[0, 0]), 1.0)
+    assert dA[0, 0] == pytest.approx((sigma_at(A + E) - sigma_at(A - E)) / (2 * h), rel=1e-5)
+    U, S, Vh = np.linalg.svd(G[3])
+    u, v = U[:, 0], Vh[0].conj()
+    x = np.linalg.solve(1.9j * np.eye(27) - A, B @ v)
+    np.testing.assert_allclose(dC, np.real(np.outer(np.conj(u), x)), rtol=1e-8,
+                               atol=1e-9 * np.abs(x).max())
 
 
 def test_frequency_derivative_against_finite_differences() -> None:

@@ -75,6 +75,8 @@ _LARGE_STATES = 40
 #: Candidates within this fraction of the best value are refined locally.
 _KEEP = 0.9
 
+_ztrsm = scipy.linalg.blas.ztrsm
+
 
 def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     if not isinstance(sys, control.StateSpace):
@@ -264,7 +266,7 @@ class FrequencyResponse:
             self.modal = False
             T, U = scipy.linalg.schur(A.astype(complex), output="complex")
             self.poles = np.diag(T).copy()
-            self._T = T
+            self._minus_t = np.asfortranarray(-T)
             self._ct = C @ U
             self._bt = U.conj().T @ B
             self._right = U
@@ -289,14 +291,20 @@ class FrequencyResponse:
         return X.reshape(p, K, m).transpose(1, 0, 2)
 
     def _schur_solves(self, s: np.ndarray, power: int) -> np.ndarray:
-        """``Ct (sI - T)^-power Bt`` for each point (Schur factorisation), (K, p, m)."""
-        n = self.poles.size
+        """``Ct (sI - T)^-power Bt`` for each point (Schur factorisation), (K, p, m).
+
+        The triangular solves call BLAS ``ztrsm`` directly: LAPACK ``ztrtrs`` (behind
+        ``scipy.linalg.solve_triangular``) is threaded by OpenBLAS even for tiny matrices and
+        stalls for milliseconds per call on a busy machine."""
         out = np.empty((s.size, *self.shape), dtype=complex)
+        minus_t = self._minus_t
+        diag = np.diag_indices(minus_t.shape[0])
         for k, sk in enumerate(s):
-            M = sk * np.eye(n) - self._T
-            X = scipy.linalg.solve_triangular(M, self._bt, check_finite=False)
+            M = minus_t.copy(order="F")
+            M[diag] += sk
+            X = _ztrsm(1.0, M, self._bt)
             if power == 2:
-                X = scipy.linalg.solve_triangular(M, X, check_finite=False)
+                X = _ztrsm(1.0, M, X, overwrite_b=1)
             out[k] = self._ct @ X
         return out
 
@@ -371,12 +379,10 @@ class FrequencyResponse:
             if self._vinv is not None:
                 return x, self._vinv.conj().T @ z
             return x, scipy.linalg.lu_solve(self._vlu, z, trans=2, check_finite=False)
-        n = self.poles.size
-        M = s * np.eye(n) - self._T
-        x = self._right @ scipy.linalg.solve_triangular(M, self._bt @ v, check_finite=False)
-        yt = scipy.linalg.solve_triangular(
-            M, self._ct.conj().T @ u, trans="C", check_finite=False
-        )
+        M = self._minus_t.copy(order="F")
+        M[np.diag_indices(M.shape[0])] += s
+        x = self._right @ _ztrsm(1.0, M, (self._bt @ v)[:, None])[:, 0]
+        yt = _ztrsm(1.0, M, (self._ct.conj().T @ u)[:, None], trans_a=2)[:, 0]
         return x, self._right @ yt
 
     def peak_estimates(self) -> np.ndarray:
