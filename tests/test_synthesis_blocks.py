@@ -37,6 +37,7 @@ BLOCKS = {
     "highpass": LocalBlock(with_gain=False),
     "ss-siso-5": StateSpaceBlock(5),
     "ss-mimo-4": StateSpaceBlock(4, n_out=2, n_in=3),
+    "ss-stable-5": StateSpaceBlock(5, stable=True),
     "decentralized-uniform": Decentralized(LocalBlock(), 4, uniform=True),
     "decentralized-relaxed": Decentralized(LocalBlock(), 4, uniform=False),
     "decentralized-ss": Decentralized(StateSpaceBlock(2), 3, uniform=False),
@@ -302,3 +303,34 @@ def test_state_space_block_refuses_what_the_parallel_form_cannot_hold():
         two.pack(A=-np.eye(2), B=[[1.0], [2.0]], C=[[1.0, 1.0]], D=[[0.0]])
     with pytest.raises(ValueError, match="must have shapes"):
         blk.pack(A=np.eye(4), B=np.ones((4, 1)), C=np.ones((1, 4)), D=[[0.0]])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-8, 8), min_size=11, max_size=11))
+def test_stable_state_space_block_is_stable_for_every_parameter(values):
+    """stable=True: every theta gives a Hurwitz A (positive section coefficients)."""
+    blk = StateSpaceBlock(5, stable=True)
+    A, _, _, _ = blk.matrices(np.array(values))
+    for x0, size, _, _ in blk._layout:
+        block = A[x0 : x0 + size, x0 : x0 + size]
+        assert np.all(np.linalg.eigvals(block).real < 0)
+
+
+def test_stable_state_space_block_round_trip_and_refuses_an_unstable_controller():
+    blk = StateSpaceBlock(5, stable=True)
+    plain = StateSpaceBlock(5)
+    order, _, _, poles = POLE_CASES["repeated-real"]
+    theta = plain.default_params()
+    theta[:] = np.random.default_rng(5).standard_normal(plain.n_params)
+    for (_, size, p0, _), section in zip(plain._layout, poles, strict=True):
+        theta[p0 : p0 + size] = _poly(section)
+    K = plain.statespace(theta)
+    log_theta = blk.pack(A=K.A, B=K.B, C=K.C, D=K.D)
+    G = blk.statespace(log_theta)
+    for w in (0.1, 1.0, 3.0):
+        np.testing.assert_allclose(G(1j * w), K(1j * w), rtol=1e-9)
+    np.testing.assert_allclose(blk.pack(**blk.unpack(log_theta)), log_theta, atol=1e-9)
+    with pytest.raises(ValueError, match="not stable"):
+        blk.pack(A=[[0.5, 0, 0, 0, 0], [0, -1, 1, 0, 0], [0, -1, -1, 0, 0], [0, 0, 0, -2, 0],
+                    [0, 0, 0, 0, -3]], B=np.ones((5, 1)), C=[[1.0, 1.0, 0.0, 1.0, 1.0]],
+                 D=[[0.0]])

@@ -282,6 +282,10 @@ class StateSpaceBlock(Tunable):
     cannot be paired into sections observable from the first output (a measure-zero set) is not
     representable.
 
+    With ``stable=True`` the section coefficients are stored as ``log(a0), log(a1)``: a section
+    is stable exactly when its coefficients are positive (Routh-Hurwitz), so every theta gives a
+    stable controller, one that can run (and track the measurements) while switched off.
+
     Example::
 
         >>> blk = StateSpaceBlock(order=5, n_out=1, n_in=1)
@@ -290,6 +294,8 @@ class StateSpaceBlock(Tunable):
         >>> A, B, C, D = blk.matrices(blk.default_params())
         >>> A.shape, C[0].tolist()
         ((5, 5), [1.0, 0.0, 1.0, 0.0, 1.0])
+        >>> StateSpaceBlock(order=1, stable=True).matrices(np.array([np.log(3.0), 1.0, 0.0]))[0]
+        array([[-3.]])
     """
 
     def __init__(
@@ -299,6 +305,7 @@ class StateSpaceBlock(Tunable):
         n_in: int = 1,
         pole_range_rad_s: tuple[float, float] = (0.1, 10.0),
         gain_scale: float = 1.0,
+        stable: bool = False,
     ):
         self.n_states = _positive_int(order, "order")
         self.n_out = _positive_int(n_out, "n_out")
@@ -310,6 +317,7 @@ class StateSpaceBlock(Tunable):
             raise ValueError(f"gain_scale must be positive, got {gain_scale!r}")
         self.pole_range_rad_s = (lo, hi)
         self.gain_scale = float(gain_scale)
+        self.stable = bool(stable)
         self.sections = [2] * (self.n_states // 2) + [1] * (self.n_states % 2)
         self._layout: list[tuple[int, int, int, int]] = []  # (state offset, size, param offset, n)
         offset_x = offset_p = 0
@@ -327,7 +335,7 @@ class StateSpaceBlock(Tunable):
         B = np.zeros((n, m))
         C = np.zeros((p, n))
         for x0, size, p0, _ in self._layout:
-            a = theta[p0 : p0 + size]
+            a = self._coefficients(theta[p0 : p0 + size])
             sl = slice(x0, x0 + size)
             if size == 2:
                 A[sl, sl] = [[0.0, 1.0], [-a[0], -a[1]]]
@@ -345,11 +353,13 @@ class StateSpaceBlock(Tunable):
         m, p = self.n_in, self.n_out
         dA, dB, dC, dD = self._zero_derivatives()
         for x0, size, p0, _ in self._layout:
+            # d a / d theta: 1, or a itself for log-coefficients
+            da = self._coefficients(theta[p0 : p0 + size]) if self.stable else np.ones(size)
             if size == 2:
-                dA[p0, x0 + 1, x0] = -1.0
-                dA[p0 + 1, x0 + 1, x0 + 1] = -1.0
+                dA[p0, x0 + 1, x0] = -da[0]
+                dA[p0 + 1, x0 + 1, x0 + 1] = -da[1]
             else:
-                dA[p0, x0, x0] = -1.0
+                dA[p0, x0, x0] = -da[0]
             q = p0 + size
             for i in range(size):
                 for j in range(m):
@@ -364,9 +374,25 @@ class StateSpaceBlock(Tunable):
         dD[idx, rows, cols] = 1.0
         return dA, dB, dC, dD
 
-    def _section_params(self, poles: np.ndarray) -> np.ndarray:
+    def _coefficients(self, params: np.ndarray) -> np.ndarray:
+        """A section's ``[a0, a1]`` (``[a0]``) from its parameters."""
+        return np.exp(params) if self.stable else np.asarray(params, dtype=float)
+
+    def _section_params(self, coefficients: np.ndarray) -> np.ndarray:
+        """A section's parameters from its ``[a0, a1]`` (``[a0]``)."""
+        coefficients = np.asarray(coefficients, dtype=float)
+        if not self.stable:
+            return coefficients
+        if not np.all(coefficients > 0):
+            raise ValueError(
+                f"a section with denominator coefficients {coefficients.tolist()} is not stable, "
+                "but the block has stable=True"
+            )
+        return np.log(coefficients)
+
+    def _section_of_poles(self, poles: np.ndarray) -> np.ndarray:
         poly = np.real(np.poly(poles))  # s^2 + a1 s + a0  or  s + a0
-        return poly[1:][::-1]
+        return self._section_params(poly[1:][::-1])
 
     def default_params(self) -> np.ndarray:
         """Stable sections with poles spread log-uniformly over ``pole_range_rad_s``, zero gains."""
@@ -374,7 +400,7 @@ class StateSpaceBlock(Tunable):
         mags = np.geomspace(*self.pole_range_rad_s, num=max(len(self.sections), 1))
         for (_, size, p0, _), w in zip(self._layout, mags, strict=True):
             poles = w * np.exp(1j * np.array([3, -3]) * np.pi / 4) if size == 2 else np.array([-w])
-            theta[p0 : p0 + size] = self._section_params(poles)
+            theta[p0 : p0 + size] = self._section_of_poles(poles)
         return theta
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
@@ -386,9 +412,9 @@ class StateSpaceBlock(Tunable):
             w = np.exp(rng.uniform(lo, hi))
             if size == 2:
                 zeta = rng.uniform(0.05, 1.0)
-                theta[p0 : p0 + 2] = [w * w, 2.0 * zeta * w]
+                theta[p0 : p0 + 2] = self._section_params([w * w, 2.0 * zeta * w])
             else:
-                theta[p0] = w
+                theta[p0] = self._section_params([w])[0]
         return theta
 
     def pack(self, **values: Any) -> np.ndarray:
@@ -400,8 +426,9 @@ class StateSpaceBlock(Tunable):
         polynomial evaluated at A (no eigenvectors: a repeated real pole, a Jordan block, has
         none to span its subspace). Each block is then put in observable canonical form relative
         to the first output (Kailath 1980, "Linear Systems", sec. 2.1). Raises ``ValueError``
-        when a section is unobservable from the first output, or when sections share an
-        eigenvalue (the split into sections is then not unique).
+        when a section is unobservable from the first output, when sections share an
+        eigenvalue (the split into sections is then not unique), or, with ``stable=True``, when
+        a section is not stable.
 
         Example::
 
@@ -450,10 +477,8 @@ class StateSpaceBlock(Tunable):
             Az = obs @ As @ np.linalg.inv(obs)
             Bz = obs @ Bs
             Cz = Cs @ np.linalg.inv(obs)
-            if size == 2:
-                theta[p0 : p0 + 2] = [-Az[1, 0], -Az[1, 1]]
-            else:
-                theta[p0] = -Az[0, 0]
+            coefficients = [-Az[1, 0], -Az[1, 1]] if size == 2 else [-Az[0, 0]]
+            theta[p0 : p0 + size] = self._section_params(coefficients)
             q = p0 + size
             theta[q : q + size * m] = Bz.ravel()
             q += size * m
