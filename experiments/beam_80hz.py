@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         t = np.arange(n) / rate
         disturbance = args.amplitude * fade_in(t, args.fade_in) * np.sin(
             2 * np.pi * args.frequency * t)
-        controller = StateSpaceController(controller_sys)
+        controller = StateSpaceController(controller_sys, track_when_off=False)
         params = {"frequency_hz": args.frequency, "amplitude_v": args.amplitude,
                   "duration_s": args.duration, "switch_on_s": args.switch_on,
                   "settle_s": args.settle, "fade_in_s": args.fade_in, "paced": args.paced,
@@ -149,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
             before, _ = analysis.amplitude_at(y, rate, args.frequency, *before_window)
             after, _ = analysis.amplitude_at(y, rate, args.frequency, *after_window)
             red = analysis.reduction(before, after)
+            f_s, s_measured = measured_sensitivity(y, rate, before_window, after_window)
+            j_max = int(np.argmax(s_measured))
             u1 = res.actuator(CONTROL_ACTUATOR)
             limits1 = rig.limits_v[rig.actuators.index(CONTROL_ACTUATOR)]
             peak_u1 = float(np.max(np.abs(u1)))
@@ -165,12 +167,19 @@ def main(argv: list[str] | None = None) -> int:
             run.metric("overruns", res.overruns, "iterations")
             run.metric("compute_mean_us", res.compute_us_mean, "us")
             run.metric("compute_max_us", res.compute_us_max, "us")
-            predicted = _predicted_percent(source)
+            run.metric("measured_sensitivity_hz", f_s, "Hz")
+            run.metric("measured_sensitivity", s_measured, "1")
+            run.metric("measured_max_sensitivity", s_measured[j_max], "1")
+            run.metric("measured_max_sensitivity_hz", f_s[j_max], "Hz")
+            predicted = _design_metric(source, "predicted_reduction_percent")
+            predicted_max_s = _design_metric(source, "max_sensitivity")
             if predicted is not None:
                 run.metric("predicted_reduction_percent", predicted, "%")
+            if predicted_max_s is not None:
+                run.metric("predicted_max_sensitivity", predicted_max_s, "1")
             run.headline("reduction_percent", red.percent, "%")
             figure = run.folder / "beam_80hz.png"
-            _figure(figure, res, args, before_window, after_window, limits1)
+            _figure(figure, res, args, before_window, after_window, limits1, (f_s, s_measured))
             elapsed = time.monotonic() - started
             run.metric("wall_time_s", elapsed, "s")
 
@@ -185,6 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     predicted_text = "" if predicted is None else f"; the design predicted {predicted:.1f} %"
     print(f"  reduction: {red.percent:.1f} % ({red.db:.1f} dB); target >= {TARGET_PERCENT:g} %: "
           f"{met}{predicted_text}")
+    predicted_s_text = ("" if predicted_max_s is None
+                        else f" (the design predicted max {predicted_max_s:.2f})")
+    print(f"  sensitivity measured from the sensor noise (spectrum on / off, "
+          f"{f_s[0]:.0f}-{f_s[-1]:.0f} Hz): max |S| = {s_measured[j_max]:.2f} "
+          f"({20 * np.log10(s_measured[j_max]):+.1f} dB) at {f_s[j_max]:.0f} Hz"
+          f"{predicted_s_text}")
     print(f"  {CONTROL_ACTUATOR} peak {peak_u1:.2f} V within limits [{limits1[0]:g}, "
           f"{limits1[1]:g}] V; clamped samples: "
           + ", ".join(f"{k} {v}" for k, v in res.clamped.items()))
@@ -206,6 +221,22 @@ def fade_in(t_s: np.ndarray, fade_s: float) -> np.ndarray:
         return np.ones_like(t_s)
     x = np.clip(t_s / fade_s, 0.0, 1.0)
     return 0.5 - 0.5 * np.cos(np.pi * x)
+
+
+def measured_sensitivity(y: np.ndarray, rate_hz: float, before_s: tuple[float, float],
+                         after_s: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's sensitivity magnitude measured from the sensor record ``y`` (samples,): the
+    amplitude ratio of its spectra with the controller on (``after_s`` window) and off
+    (``before_s``), :func:`labrig.analysis.spectrum_ratio`. Away from the disturbance line the
+    sensor noise is the only excitation, and the loop passes it as ``S n``. Returns band
+    frequencies (Hz) and ``|S|``, shape (bands,) each.
+
+    Example: ``f, s = measured_sensitivity(y, 5000.0, (2.5, 11.5), (13.5, 20.0))``.
+    """
+    parts = [y[int(round(t0 * rate_hz)):int(round(t1 * rate_hz))] for t0, t1 in (before_s, after_s)]
+    segment_s = min(1.0, min(p.size for p in parts) / rate_hz / 4)
+    return analysis.spectrum_ratio(*parts, rate_hz, segment_s=segment_s,
+                                   band_hz=(max(2.0, 1.0 / segment_s), 0.45 * rate_hz))
 
 
 def load_controller(source: str | Path) -> object:
@@ -260,15 +291,16 @@ def _run_chain(args: argparse.Namespace, out: Path) -> None:
         raise LabrigError(f"beam-design ended with exit code {code}; beam-80hz --all stopped")
 
 
-def _predicted_percent(source: str | Path) -> float | None:
-    """The reduction the design predicted at 80 Hz, when ``source`` is a beam-design run."""
+def _design_metric(source: str | Path, name: str) -> float | None:
+    """A scalar metric of the design (e.g. the predicted reduction), when ``source`` is a
+    beam-design run."""
     path = Path(str(source))
     path = path / "run.h5" if path.is_dir() else path
     if path.suffix != ".h5" or not path.is_file():
         return None
     try:
         with open_run(path) as run:
-            metric = run.results.metrics.get("predicted_reduction_percent")
+            metric = run.results.metrics.get(name)
     except LabrigError:
         return None
     return None if metric is None else float(metric.value)
@@ -282,15 +314,19 @@ def _progress(done: int, total: int) -> None:
 
 
 def _figure(path: Path, res: object, args: argparse.Namespace, before: tuple[float, float],
-            after: tuple[float, float], limits: np.ndarray) -> None:
+            after: tuple[float, float], limits: np.ndarray,
+            sensitivity: tuple[np.ndarray, np.ndarray]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = res.t_s
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True,
-                                   gridspec_kw={"height_ratios": [2, 1]})
+    fig = plt.figure(figsize=(10, 8.5))
+    grid = fig.add_gridspec(3, 1, height_ratios=[2, 1, 1.2])
+    ax1 = fig.add_subplot(grid[0])
+    ax2 = fig.add_subplot(grid[1], sharex=ax1)
+    ax3 = fig.add_subplot(grid[2])
     ax1.plot(t, res.sensor(SENSOR), lw=0.4, color="C0")
     for ax in (ax1, ax2):
         ax.axvline(args.switch_on, color="C3", lw=1.2)
@@ -309,7 +345,15 @@ def _figure(path: Path, res: object, args: argparse.Namespace, before: tuple[flo
     ax2.set_xlabel("time (s)")
     ax2.set_title(f"{CONTROL_ACTUATOR} limits [{limits[0]:g}, {limits[1]:g}] V", fontsize=9)
     ax2.legend(loc="lower left", fontsize=8)
-    for ax in (ax1, ax2):
+    f_s, s_measured = sensitivity
+    ax3.semilogx(f_s, 20 * np.log10(s_measured), marker=".", color="C0",
+                 label="|S| measured: sensor spectrum on / off")
+    ax3.axhline(20 * np.log10(2.0), color="C3", lw=0.8, ls="--", label="+6 dB")
+    ax3.axvline(args.frequency, color="0.5", lw=0.8)
+    ax3.set_xlabel("frequency (Hz)")
+    ax3.set_ylabel("|S| (dB)")
+    ax3.legend(loc="lower right", fontsize=8)
+    for ax in (ax1, ax2, ax3):
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

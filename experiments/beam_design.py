@@ -77,8 +77,8 @@ from labrig.synthesis import (
 FREQUENCY_HZ = 80.0          # the disturbance, between the 2nd (52 Hz) and 3rd (126 Hz) modes
 DISTURBANCE_V = 40.0         # Act2 amplitude of the 80 Hz test (beam-80hz --amplitude)
 ORDER = 5                    # controller order, as in the lab
-WP_PEAK = 20.0               # Wp at 80 Hz: |S(80 Hz)| <= 1/20, a 95 % reduction at gamma = 1
-WP_DAMPING = 0.1             # width of Wp's peak (damping of its band-pass): +-8 Hz at -3 dB
+WP_PEAK = 15.0               # Wp at 80 Hz: |S(80 Hz)| <= 1/(15 sqrt 2) at gamma = 1 (97 %)
+WP_DAMPING = 0.005           # width of Wp's peak (damping of its band-pass): +-0.4 Hz at -3 dB
 MAX_SENSITIVITY = 2.0        # Wp away from 80 Hz is 1/2: |S| <= 2 (6 dB) at gamma = 1
 WD_DAMPING = 0.01            # the disturbance model's band-pass: a sine, +-0.8 Hz at -3 dB
 ROLLOFF_HZ = (150.0, 1500.0)  # Wu: 1 below 150 Hz, rising 40 dB/decade to 100 above 1.5 kHz
@@ -89,6 +89,7 @@ START_ROLLOFF_HZ = 400.0     # first start: corner of its third-order roll-off
 ROLLOFF_SPREAD = (0.8, 1.0, 1.25)  # its three poles at these multiples of START_ROLLOFF_HZ
 STARTS = 1                   # random starts, besides the resonant start (2 starts: 2 cores)
 MAX_ITERATIONS = 60          # per start and phase (about 1.5 s of CPU each here)
+STAB_MARGIN = 1e-4           # stabilisation phase target, in units of w0: stable is enough
 SEED = 0
 MODEL_NAME = "beam14"        # the identified model's name in a beam-identify run
 CONTROL, DISTURBANCE, SENSOR = "act1", "act2", "sensor"
@@ -110,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None,
                         help="processes for the starts (default: all cores)")
     parser.add_argument("--seed", type=int, default=SEED, help=f"seed of the starts ({SEED})")
-    parser.add_argument("--no-reference", action="store_true",
-                        help="skip the full-order reference level")
+    parser.add_argument("--reference", action="store_true",
+                        help="also compute the full-order reference level (an LMI solve that "
+                             "takes longer than the 5th-order design itself)")
     args = parser.parse_args(argv)
     if args.starts < 0 or args.max_iterations < 1:
         parser.error("need --starts >= 0 and --max-iterations >= 1")
@@ -156,12 +158,13 @@ def main(argv: list[str] | None = None) -> int:
         t_syn = time.monotonic()
         result = hinfstruct(Ps, block, nmeas=1, ncon=1, starts=args.starts, seed=args.seed,
                             workers=args.workers,
-                            options=Options(max_iterations=args.max_iterations))
+                            options=Options(max_iterations=args.max_iterations,
+                                            stab_margin=STAB_MARGIN))
         synthesis_s = time.monotonic() - t_syn
         K = time_scaled(result.controller, 1.0 / w0)
         K = control.ss(K.A, K.B, K.C, K.D, inputs=[SENSOR], outputs=[CONTROL])
         gamma_open = float(hinfnorm(lft(Ps, control.ss([], [], [], [[0.0]]), 1, 1))[0])
-        gamma_ref = reference_level(Ps) if not args.no_reference else float("nan")
+        gamma_ref = reference_level(Ps) if args.reference else float("nan")
 
         # --- 4. discretisation and the predicted closed loop ------------------------------------
         Kd = control.c2d(K, 1.0 / rate, "tustin", prewarp_frequency=w0)
@@ -199,9 +202,13 @@ def main(argv: list[str] | None = None) -> int:
           f"1/{MAX_SENSITIVITY:g} elsewhere; Wd band-pass at {FREQUENCY_HZ:g} Hz x "
           f"{DISTURBANCE_V:g} V; Wu 1 -> 100 over {ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per "
           f"{u_max:g} V; latency {LATENCY_SAMPLES:g} samples (Pade)")
-    print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, full-order reference "
-          f"{gamma_ref:.4g}, ratio {ratio:.3f}); starts: "
+    reference_text = (f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}" if args.reference
+                      else "full-order reference: --reference")
+    print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, {reference_text}); starts: "
           + ", ".join(f"{s.gamma:.4g}" for s in result.info))
+    if result.gamma > 1:
+        print(f"  WARNING: gamma > 1: the weights are not met, |S| <= {MAX_SENSITIVITY:g} is not "
+              f"guaranteed (|S| <= {MAX_SENSITIVITY * result.gamma:.3g} on the design model)")
     if ratio < 1:
         print("  note: the 5th-order gamma is below the full-order reference's verified gamma, so "
               "the reference solver did not reach the full-order optimum on this plant; the "
@@ -292,7 +299,7 @@ class ResonantBlock(StateSpaceBlock):
     Example: ``ResonantBlock(time_scaled(resonant_start(G, design), w0)).n_params`` is 11."""
 
     def __init__(self, start: control.StateSpace):
-        super().__init__(ORDER, 1, 1, pole_range_rad_s=(0.2, 5.0))
+        super().__init__(ORDER, 1, 1, pole_range_rad_s=(0.2, 5.0), stable=True)
         self._start = self.pack(**dict(zip("ABCD", _matrices(start), strict=True)))
 
     def default_params(self) -> np.ndarray:
@@ -409,7 +416,7 @@ def predict(identified: control.StateSpace, G: control.StateSpace, Kd: control.S
     loop = delay * g1
     closed = control.feedback(loop, control.ss(Kd.A, Kd.B, Kd.C, Kd.D, dt), sign=1)
     radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(closed.A)))))
-    f = np.unique(np.concatenate([np.geomspace(1.0, 0.49 * rate_hz, 6000), [f_hz]]))
+    f = np.unique(np.concatenate([np.geomspace(0.05, 0.49 * rate_hz, 8000), [f_hz]]))
     zf = np.exp(2j * np.pi * f * dt)
     H = control.frequency_response(Gz, 2 * np.pi * f, squeeze=False).complex
     kf = control.frequency_response(Kd, 2 * np.pi * f, squeeze=False).complex[0, 0]

@@ -99,6 +99,71 @@ def reduction(before: float, after: float) -> Reduction:
     return Reduction(float(before), float(after))
 
 
+def spectrum_ratio(
+    before: np.ndarray,
+    after: np.ndarray,
+    sample_rate_hz: float,
+    segment_s: float = 1.0,
+    bands_per_octave: int = 6,
+    band_hz: tuple[float, float] | None = None,
+    min_bins: int = 4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude ratio ``sqrt(P_after / P_before)`` of two records' power spectra, in bands.
+
+    Welch's averaged periodogram (Welch 1967, "The use of fast Fourier transform for the
+    estimation of power spectra"; Hann window, ``segment_s`` seconds, half overlap) of each
+    1-D record (samples,), averaged over fractional-octave bands (``bands_per_octave``, widened
+    to at least ``min_bins`` frequency bins so that each ratio averages enough of the spectrum to
+    be steady) inside ``band_hz`` (default: one segment's resolution to 0.45 times the rate)
+    before the ratio. Used
+    on a sensor record with the controller off and on: where sensor noise is the only excitation,
+    the ratio is the magnitude of the loop's sensitivity, ``y = S n``. Returns the bands' centre
+    frequencies (Hz) and the ratios, both of shape (bands,).
+
+    Example::
+
+        >>> rng = np.random.default_rng(0)
+        >>> f, r = spectrum_ratio(rng.standard_normal(50000), 0.5 * rng.standard_normal(50000),
+        ...                       5000.0)
+        >>> bool(np.all(np.abs(r - 0.5) < 0.1))
+        True
+    """
+    from scipy.signal import welch
+
+    x0 = np.asarray(before, dtype=float)
+    x1 = np.asarray(after, dtype=float)
+    if x0.ndim != 1 or x1.ndim != 1:
+        raise ValueError(f"before and after must be 1-D (samples,), got {x0.shape}, {x1.shape}")
+    if not sample_rate_hz > 0:
+        raise ValueError(f"sample_rate_hz must be positive, got {sample_rate_hz!r}")
+    n = int(round(segment_s * sample_rate_hz))
+    if not (n >= 8 and 2 * n <= min(x0.size, x1.size)):
+        raise ValueError(
+            f"segment_s={segment_s} s must hold at least 8 samples and fit twice into the shorter "
+            f"record ({min(x0.size, x1.size) / sample_rate_hz:.6g} s)"
+        )
+    if not (isinstance(bands_per_octave, int) and bands_per_octave >= 1):
+        raise ValueError(f"bands_per_octave must be a positive integer, got {bands_per_octave!r}")
+    lo, hi = band_hz if band_hz is not None else (sample_rate_hz / n, 0.45 * sample_rate_hz)
+    if not 0 < lo < hi <= sample_rate_hz / 2:
+        raise ValueError(f"band_hz must be 0 < low < high <= {sample_rate_hz / 2:g}, got {band_hz}")
+    f, p0 = welch(x0, sample_rate_hz, window="hann", nperseg=n)
+    _, p1 = welch(x1, sample_rate_hz, window="hann", nperseg=n)
+    if not (isinstance(min_bins, int) and min_bins >= 1):
+        raise ValueError(f"min_bins must be a positive integer, got {min_bins!r}")
+    df = f[1] - f[0]
+    centres, ratios = [], []
+    a = lo
+    while a < hi:
+        b = min(hi, max(a * 2.0 ** (1.0 / bands_per_octave), a + min_bins * df))
+        sel = (f >= a) & (f < b)
+        if np.count_nonzero(sel) >= min(min_bins, 1 + int((b - a) / df)) and np.sum(p0[sel]) > 0:
+            centres.append(float(np.mean(f[sel])))
+            ratios.append(float(np.sqrt(np.sum(p1[sel]) / np.sum(p0[sel]))))
+        a = b
+    return np.array(centres), np.array(ratios)
+
+
 def bode_data(
     sys: control.StateSpace | control.TransferFunction,
     frequencies_hz: np.ndarray,
