@@ -14,6 +14,7 @@ import contextlib
 import gc
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from unittest.mock import Mock, call, create_autospec, patch
 
@@ -97,15 +98,19 @@ class Driver:
 
     Reads return the ramp ``channel * 1000 + sample index``, unless ``loopback``: then input ``k``
     reads what output ``k`` generated one sample clock earlier (0 V before anything). The
-    watchdog expires like the device's when it is not reset within its timeout (wall clock);
-    expiry drives the outputs to 0 V. ``late_reads``/``late_writes`` hold DAQmx error codes that
+    watchdog expires like the device's when it is not reset within its timeout, measured by
+    ``clock`` (seconds; the wall clock unless a test passes the simulated clock it also gives the
+    driver, so device and program agree on how much time passed); expiry drives the outputs to
+    0 V. ``late_reads``/``late_writes`` hold DAQmx error codes that
     the next single-sample reads/writes report (as DAQmx reports a missed clock tick);
     ``late_waits`` the next Wait For Next Sample Clock answers (``isLate``, or an error code).
     """
 
-    def __init__(self, device: FakeDevice | None = None, loopback: bool = False) -> None:
+    def __init__(self, device: FakeDevice | None = None, loopback: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.device = device or FakeDevice()
         self.loopback = loopback
+        self.clock = clock
         self.interpreter: Mock = _autospec()
         self.writes: list[tuple[str, np.ndarray]] = []
         self.late_reads: deque[int] = deque()
@@ -231,7 +236,7 @@ class Driver:
         self._maybe_fail(f"start_task:{task}")
         self._running.add(task)
         if task == "watchdog":
-            self._last_feed = time.monotonic()
+            self._last_feed = self.clock()
 
     def _stop(self, task) -> None:
         self._running.discard(task)
@@ -239,13 +244,13 @@ class Driver:
     def _control_watchdog(self, task, action) -> None:
         if action == 0:  # WDTTaskAction.RESET_TIMER
             self._check_watchdog()
-            self._last_feed = time.monotonic()
+            self._last_feed = self.clock()
         else:  # CLEAR_EXPIRATION
             self.expired = False
 
     def _check_watchdog(self) -> None:
         if "watchdog" in self._running and not self.expired and (
-                time.monotonic() - self._last_feed > self._watchdog_timeout_s):
+                self.clock() - self._last_feed > self._watchdog_timeout_s):
             self.expired = True
             self._fifo.clear()
             self._level = np.zeros_like(self._level)

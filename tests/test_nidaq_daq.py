@@ -70,15 +70,15 @@ class Clock:
 
 
 @pytest.fixture
-def driver():
-    d = Driver()
-    with d.installed():
-        yield d
+def clock():
+    return Clock()
 
 
 @pytest.fixture
-def clock():
-    return Clock()
+def driver(clock):
+    d = Driver(clock=clock)  # the device's watchdog keeps the test's time, not the wall clock
+    with d.installed():
+        yield d
 
 
 def opened(driver: Driver, clock: Clock, **settings):
@@ -237,7 +237,7 @@ def test_a_rate_beyond_the_device_is_refused_before_any_task_exists(driver, cloc
 
 def test_a_simultaneous_sampling_device_allows_its_multichannel_rate_per_channel(clock):
     d = Driver(FakeDevice(product_type="PXIe-4499", ai_max_single_hz=204.8e3,
-                          ai_max_multi_hz=204.8e3, simultaneous=True))
+                          ai_max_multi_hz=204.8e3, simultaneous=True), clock=clock)
     with d.installed():
         daq = opened(d, clock)
         four = {f"s{i}": ChannelSpec(f"ai{i}") for i in range(4)}
@@ -247,7 +247,7 @@ def test_a_simultaneous_sampling_device_allows_its_multichannel_rate_per_channel
 
 
 def test_an_unsupported_terminal_configuration_is_named(clock):
-    d = Driver(FakeDevice(term_cfgs=1))  # RSE only
+    d = Driver(FakeDevice(term_cfgs=1), clock=clock)  # RSE only
     with d.installed():
         daq = opened(d, clock)
         with pytest.raises(DriverError, match=r"'sensor': terminal configuration DIFF is not "
@@ -336,7 +336,7 @@ def test_continuous_mode_calls_and_data(driver, clock):
 def test_terminal_configuration_per_channel_overrides_the_default(clock):
     ins = {"a": ChannelSpec("ai0"), "b": ChannelSpec("ai1"), "c": ChannelSpec("ai2"),
            "d": ChannelSpec("ai3", terminal="pseudo_diff")}
-    d = Driver(FakeDevice(term_cfgs=15))
+    d = Driver(FakeDevice(term_cfgs=15), clock=clock)
     with d.installed():
         daq = opened(d, clock, terminal_config="diff",
                      terminals={"ai1": "rse", "Dev1/ai2": "nrse"})
@@ -794,7 +794,7 @@ def test_a_failing_watchdog_feed_stops_the_run_with_the_outputs_at_zero(driver, 
     daq.start()
     driver.reset_calls()
     driver.interpreter.control_watchdog_task.side_effect = DaqError("device removed", -50405)
-    clock.t = 1.0
+    clock.t = 0.05  # a feed is due (every 25 ms); the 0.1 s timeout has not run out yet
     with pytest.raises(DriverError, match="feeding the watchdog failed: device removed"):
         ai.read_sample()
     assert driver.calls == sequence(
@@ -834,7 +834,7 @@ def test_a_forgotten_daq_is_zeroed_and_cleared_when_collected(driver, clock):
 
 def test_over_range_flags_follow_the_channel_range(clock):
     two = {"a": ChannelSpec("ai0", (-10.0, 10.0)), "b": ChannelSpec("ai1", (-2000.0, 2000.0))}
-    d2 = Driver(FakeDevice(ai_ranges=(-10.0, 10.0, -2000.0, 2000.0)))
+    d2 = Driver(FakeDevice(ai_ranges=(-10.0, 10.0, -2000.0, 2000.0)), clock=clock)
     with d2.installed():
         daq = opened(d2, clock)
         ai, _ = daq.configure(Timing(TimingMode.CONTINUOUS, 1000.0, 100), two, {})
