@@ -21,7 +21,9 @@ from labrig.synthesis import (
     lft,
     split_plant,
 )
-from labrig.synthesis.optimizer import Objective
+from labrig.synthesis.lft import bilinear_continuous
+from labrig.synthesis.optimizer import Objective, _hinfnorm
+from labrig.synthesis.structures import Sampled
 
 
 def _plant(n, nw, nu, nz, ny, seed, d22=False, stable=True):
@@ -207,3 +209,105 @@ def test_discrete_time_closed_loop_and_gradient():
     assert rho == pytest.approx(np.max(np.abs(np.linalg.eigvals(obj.close(theta).Acl))))
     fd_rho = (obj.abscissa(theta + h)[0] - obj.abscissa(theta - h)[0]) / (2 * h)
     np.testing.assert_allclose(grad_rho, [fd_rho], rtol=1e-4, atol=1e-8)
+
+
+def _sampled_blocks():
+    return {
+        "local": Sampled(LocalBlock(fc_range_rad_s=(50.0, 500.0)), 1e-3),
+        "state-space-3": Sampled(StateSpaceBlock(3, pole_range_rad_s=(5.0, 50.0)), 0.01),
+        "decentralized-relaxed": Sampled(Decentralized(LocalBlock(), 3, uniform=False), 5e-4),
+        "distributed-relaxed": Sampled(Distributed(grid_graph(2, 2), uniform=False), 5e-4),
+        "static": Sampled(StaticGain(2, 3), 0.1),
+    }
+
+
+@pytest.mark.parametrize("name", sorted(_sampled_blocks()))
+def test_sampled_block_is_control_c2d_tustin_with_exact_derivatives(name):
+    """Sampled(block, dt) realises python-control's Tustin discretisation of the block (compared
+    on the unit circle: the realisations differ by a state scaling), and its derivatives are the
+    central differences of its matrices."""
+    blk = _sampled_blocks()[name]
+    theta = blk.initial_params(np.random.default_rng(3))
+    Kz = blk.statespace(theta)
+    ref = control.c2d(blk.block.statespace(theta), blk.dt, "tustin")
+    assert Kz.dt == blk.dt
+    for w in np.pi / blk.dt * np.array([0.0, 0.01, 0.2, 0.7, 0.99]):
+        z = np.exp(1j * w * blk.dt)
+        np.testing.assert_allclose(Kz(z), ref(z), rtol=1e-9, atol=1e-12)
+    exact = blk.derivatives(theta)
+    h = 1e-6
+    for k in range(theta.size):
+        e = np.zeros(theta.size)
+        e[k] = h
+        plus, minus = blk.matrices(theta + e), blk.matrices(theta - e)
+        for i in range(4):
+            np.testing.assert_allclose(
+                exact[i][k], (plus[i] - minus[i]) / (2 * h), rtol=1e-5, atol=1e-8
+            )
+    np.testing.assert_allclose(blk.pack(**blk.unpack(theta)), theta, rtol=1e-12, atol=1e-14)
+
+
+def test_sampled_errors():
+    with pytest.raises(ValueError, match="dt must be a positive"):
+        Sampled(LocalBlock(), 0.0)
+    with pytest.raises(TypeError, match="already sampled"):
+        Sampled(Sampled(LocalBlock(), 1e-3), 1e-3)
+    with pytest.raises(TypeError, match="block must be a Tunable"):
+        Sampled("k", 1e-3)
+
+
+def test_sampled_controller_on_a_sampled_plant_is_the_loop_python_control_closes():
+    """A Sampled law in the discrete LFT gives the closed loop of control.c2d(K, "tustin") with
+    the zero-order-hold plant, and the H-infinity gradient there is the finite difference."""
+    dt = 0.02
+    Pc = _plant(4, 2, 3, 2, 3, seed=21)
+    P = control.c2d(Pc, dt, "zoh")
+    blk = Sampled(Decentralized(LocalBlock(fc_range_rad_s=(2.0, 20.0)), 3, uniform=False), dt)
+    theta = blk.initial_params(np.random.default_rng(4))
+    theta[0::2] *= 0.2
+    T = lft(P, blk.statespace(theta), 3, 3)
+    Kref = control.c2d(blk.block.statespace(theta), dt, "tustin")
+    Tref = lft(P, Kref, 3, 3)
+    for w in (0.1, 3.0, 50.0):
+        z = np.exp(1j * w * dt)
+        np.testing.assert_allclose(T(z), Tref(z), rtol=1e-9, atol=1e-12)
+    obj = Objective(split_plant(P, 3, 3), blk)
+    gamma, grad = obj.hinf(theta)
+    assert gamma == pytest.approx(hinfnorm(Tref)[0], rel=1e-8)
+    if _simple_peak(obj.close(theta)):
+        h = 1e-6
+        fd = np.array([(obj.hinf(theta + h * e)[0] - obj.hinf(theta - h * e)[0]) / (2 * h)
+                       for e in np.eye(theta.size)])
+        np.testing.assert_allclose(grad, fd, rtol=2e-4, atol=2e-5 * max(1.0, gamma))
+
+
+def test_bilinear_continuous_inverts_tustin_and_keeps_closed_loop_norms():
+    """bilinear_continuous(c2d(Pc, "tustin")) is Pc again (python-control's Tustin as the
+    reference), and a closed loop of the continuous equivalent has the H-infinity norm of the
+    sampled closed loop with the Tustin controller."""
+    dt = 0.05
+    Pc = _plant(4, 2, 2, 2, 2, seed=31, d22=True)
+    Pz = control.c2d(Pc, dt, "tustin")
+    back = bilinear_continuous(Pz)
+    assert back.dt == 0 and back.input_labels == Pc.input_labels
+    for w in (0.0, 0.4, 3.0, 80.0):
+        np.testing.assert_allclose(back(1j * w), Pc(1j * w), rtol=1e-9, atol=1e-12)
+    Kc = control.ss([[-3.0]], [[0.2, -0.1]], [[0.5], [0.3]], [[0.05, 0.0], [0.0, -0.05]])
+    Kz = control.c2d(Kc, dt, "tustin")
+    np.testing.assert_allclose(hinfnorm(lft(Pz, Kz, 2, 2))[0],
+                               hinfnorm(lft(back, Kc, 2, 2))[0], rtol=1e-7)
+    with pytest.raises(ValueError, match="must be discrete"):
+        bilinear_continuous(Pc)
+    with pytest.raises(ValueError, match="pole at z = -1"):
+        bilinear_continuous(control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], dt))
+
+
+def test_discrete_norm_with_a_peak_at_nyquist():
+    """The optimizer's norm of a discrete system peaking at z = -1 (|G(-1)| = 1/0.5 + 0.3), with
+    and without its warm start, and through the continuous equivalent it falls back on."""
+    G = control.ss([[-0.5]], [[1.0]], [[1.0]], [[-0.3]], 0.01)
+    for hint in (None, [10.0, np.pi / 0.01]):
+        gamma, omega = _hinfnorm(G, 1e-10, hint)
+        assert gamma == pytest.approx(2.3, rel=1e-9)
+        assert omega == pytest.approx(np.pi / 0.01)
+    assert hinfnorm(bilinear_continuous(G))[0] == pytest.approx(2.3, rel=1e-9)

@@ -338,3 +338,41 @@ def closed_loop_derivatives(
         controller_gain(*controller.matrices(theta))
     )
     return cl.derivatives(controller_gain_derivatives(controller, theta))
+
+
+def bilinear_continuous(sys: control.StateSpace) -> control.StateSpace:
+    """The continuous system whose Tustin discretisation (``s = (2/dt) (z - 1)/(z + 1)``) is the
+    discrete ``sys`` (which must have no pole at ``z = -1``).
+
+    The bilinear map takes the unit circle onto the imaginary axis (``omega_c = (2/dt) tan(omega
+    dt / 2)``) and commutes with the lower LFT, so it keeps every H-infinity norm and the optimal
+    full-order level of a sampled generalised plant. In state space, with ``a = 2/dt`` and
+    ``N = (A + I)^-1``: ``A_c = a (A - I) N``, ``B_c = sqrt(2a) N B``, ``C_c = sqrt(2a) C N``,
+    ``D_c = D - C N B``, the inverse of the bilinear transform of Franklin, Powell & Workman
+    (1998, "Digital Control of Dynamic Systems"). Labels are kept.
+
+    Example::
+
+        >>> import control, numpy as np
+        >>> Gc = control.ss([[-2.0]], [[1.0]], [[3.0]], [[0.5]])
+        >>> Gz = control.c2d(Gc, 0.1, "tustin")
+        >>> back = bilinear_continuous(Gz)                 # 3/(s + 2) + 0.5 again
+        >>> round(float(back.A[0, 0]), 9), round(float(back.D[0, 0]), 9)
+        (-2.0, 0.5)
+    """
+    if not isinstance(sys, control.StateSpace):
+        raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
+    dt = sys.dt
+    if dt in (0, None) or dt is True:
+        raise ValueError(f"sys must be discrete with a sampling period in s, got dt={dt!r}")
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
+    a = 2.0 / float(dt)
+    try:
+        N = np.linalg.inv(A + np.eye(n))
+    except np.linalg.LinAlgError:
+        raise ValueError("sys has a pole at z = -1: it has no continuous bilinear equivalent") \
+            from None
+    r = np.sqrt(2.0 * a)
+    return control.ss(a * (A - np.eye(n)) @ N, r * N @ B, r * C @ N, D - C @ N @ B,
+                      inputs=list(sys.input_labels), outputs=list(sys.output_labels))

@@ -41,6 +41,7 @@ from abc import abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
+import control
 import numpy as np
 
 from labrig.synthesis.blocks import LocalBlock, Matrices, Tunable
@@ -346,3 +347,97 @@ class Distributed(_NodeComposition):
         if self.uniform:
             return nodes[0]
         return {k: [d[k] for d in nodes] for k in nodes[0]}
+
+
+class Sampled(Tunable):
+    """A continuous tunable controller as the loop runs it: discretised at ``dt`` (s) by the
+    bilinear (Tustin) transform, the map ``labrig.loop`` applies (``control.c2d(K, dt,
+    "tustin")``), so a discrete-time design (``hinfstruct`` on a sampled plant) tunes exactly the
+    law the rig runs while keeping the continuous parameters (``p``, ``fc``) of ``block``.
+
+    Tustin in state space (Franklin, Powell & Workman 1998, "Digital Control of Dynamic Systems",
+    the bilinear transform): with ``a = 2/dt`` and ``M = (a I - A)^-1``,
+    ``Ad = (a I + A) M``, ``Bd = sqrt(2a) M B``, ``Cd = sqrt(2a) C M``, ``Dd = D + C M B``;
+    the derivatives follow from ``dM = M dA M`` (``dAd = (I + Ad) dA M``).
+    ``pack``, ``unpack``, the starting points and ``from_uniform`` are ``block``'s.
+
+    Example::
+
+        >>> from labrig.synthesis import LocalBlock
+        >>> k = Sampled(LocalBlock(), dt=1e-3)
+        >>> theta = k.pack(p=2.0, fc=100.0)
+        >>> K = k.statespace(theta)
+        >>> K.dt, round(abs(float(K.dcgain())), 12), round(float(abs(K(-1.0))), 9)  # z=-1: gain p
+        (0.001, 0.0, 2.0)
+    """
+
+    def __init__(self, block: Tunable, dt: float):
+        if not isinstance(block, Tunable):
+            raise TypeError(f"block must be a Tunable block, got {type(block).__name__}")
+        if isinstance(block, Sampled):
+            raise TypeError("block is already sampled")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive sampling period in s, got {dt!r}")
+        self.block = block
+        self.dt = float(dt)
+        self.n_in, self.n_out = block.n_in, block.n_out
+        self.n_states, self.n_params = block.n_states, block.n_params
+
+    def _parts(self, theta: np.ndarray) -> tuple[Matrices, np.ndarray, float]:
+        A, B, C, D = self.block.matrices(theta)
+        a = 2.0 / self.dt
+        M = np.linalg.inv(a * np.eye(self.n_states) - A)
+        return (A, B, C, D), M, np.sqrt(2.0 * a)
+
+    def matrices(self, theta: np.ndarray) -> Matrices:
+        (A, B, C, D), M, r = self._parts(self._check(theta))
+        a = 2.0 / self.dt
+        return (a * np.eye(self.n_states) + A) @ M, r * (M @ B), r * (C @ M), D + C @ M @ B
+
+    def derivatives(self, theta: np.ndarray) -> Matrices:
+        theta = self._check(theta)
+        (A, B, C, D), M, r = self._parts(theta)
+        dA, dB, dC, dD = self.block.derivatives(theta)
+        Ad = (2.0 / self.dt * np.eye(self.n_states) + A) @ M
+        MdAM = M @ dA @ M                                   # dM, shape (p, ns, ns)
+        MB, CM = M @ B, C @ M
+        return (
+            (np.eye(self.n_states) + Ad) @ dA @ M,
+            r * (MdAM @ B + M @ dB),
+            r * (dC @ M + C @ MdAM),
+            dD + dC @ MB + C @ MdAM @ B + CM @ dB,
+        )
+
+    def statespace(
+        self,
+        theta: np.ndarray,
+        inputs: list[str] | None = None,
+        outputs: list[str] | None = None,
+    ) -> control.StateSpace:
+        """The sampled block at ``theta`` as a discrete ``control.StateSpace`` (period ``dt``)."""
+        kwargs: dict[str, Any] = {}
+        if inputs is not None:
+            kwargs["inputs"] = inputs
+        if outputs is not None:
+            kwargs["outputs"] = outputs
+        return control.ss(*self.matrices(theta), self.dt, **kwargs)
+
+    def continuous(self, theta: np.ndarray) -> control.StateSpace:
+        """The continuous law at ``theta`` (``block.statespace``)."""
+        return self.block.statespace(theta)
+
+    def initial_params(self, rng: np.random.Generator) -> np.ndarray:
+        return self.block.initial_params(rng)
+
+    def default_params(self) -> np.ndarray:
+        return self.block.default_params()
+
+    def from_uniform(self, theta_uniform: np.ndarray) -> np.ndarray:
+        """``block.from_uniform`` (a relaxed composition's start from a uniform optimum)."""
+        return self.block.from_uniform(theta_uniform)
+
+    def pack(self, **values: Any) -> np.ndarray:
+        return self.block.pack(**values)
+
+    def unpack(self, theta: np.ndarray) -> dict[str, Any]:
+        return self.block.unpack(theta)
