@@ -8,15 +8,23 @@ The lab's main experiment, as it is run on the real beam:
 2. The control loop runs in hardware-timed single-point mode at the rig's rate through the driver
    layer (:func:`labrig.loop.run_loop`): read the sensor, step the discrete controller, write Act1,
    every tick, with one sample of latency. The controller is off until ``--switch-on`` seconds
-   (11.5 s), then switched on without a bump (it tracks the sensor while off and its output is
-   blended in over 50 ms, :class:`labrig.controllers.StateSpaceController`); the loop records a
-   ``controller_on`` event at that time.
+   (11.5 s), then switched on without a bump: it starts from rest and its output is blended in
+   over 50 ms (:class:`labrig.controllers.StateSpaceController`). It does not track the sensor
+   while off: its lightly damped 80 Hz resonator (the internal model of the sine) would build up
+   the open-loop response times the resonator's gain, a command far beyond Act1's limits at the
+   switch-on. The loop records a ``controller_on`` event at that time.
 3. The 80 Hz amplitude of the sensor voltage is measured by lock-in over whole periods
    (:func:`labrig.analysis.amplitude_at`) before the switch-on (from ``--settle`` seconds after the
    fade-in to the switch-on) and after it (from ``--settle`` seconds after the switch-on to the
    end), and the reduction is reported in % and dB (:func:`labrig.analysis.reduction`), with the
    peak Act1 voltage against its limits and the clamp counts. The lab reached 80 % on the real
    beam; the design aims higher.
+4. The sensitivity ``|S|`` of the loop is measured from the same record
+   (:func:`measured_sensitivity`): away from the 80 Hz line the sensor noise is the only
+   excitation and the closed loop passes it as ``S n``, so the ratio of the sensor's spectra
+   with the controller on and off (fractional-octave bands) is ``|S|``; its largest value (the
+   design keeps it at most 2, +6 dB) is reported next to the design's prediction. Bands average
+   over the modes' narrow peaks, so a peak narrower than a band shows only partly.
 
 On the simulator the plant is the calibration's ``[plant]`` (``source = "fem"``: the piezo beam
 FEM with modes the identified design model lacks, sensor noise, 16-bit quantisation, amplifier
@@ -25,8 +33,9 @@ limits and one sample of loop latency), never the identified model itself, so sp
 The controller comes from the newest ``beam-design`` run in ``--out`` (or ``--controller``: a run
 folder, a run file, or ``file.h5:/results/controllers/K5``). ``--all`` first runs
 ``beam-identify`` and ``beam-design`` into the same ``--out`` folder, so a fresh checkout needs
-one command. Figure: ``beam_80hz.png`` in the run folder (sensor voltage over time with the
-switch-on and the two lock-in windows marked; Act1 and Act2 voltages below).
+one command; ``--seed N`` seeds both (identify's excitation, design's starts), so the chain
+repeats exactly. Figure: ``beam_80hz.png`` in the run folder (sensor voltage over time with the
+switch-on and the two lock-in windows marked; Act1 and Act2 voltages below; measured ``|S|``).
 
 Run: ``labrig run beam-80hz [--all] [--controller PATH] [--rig beam] [--out runs] [--paced]``.
 """
@@ -88,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"margin before each lock-in window, s ({SETTLE_S:g})")
     parser.add_argument("--fade-in", type=float, default=FADE_IN_S,
                         help=f"fade-in of the disturbance, s ({FADE_IN_S:g})")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="with --all: seed of beam-identify's excitation and of beam-design's "
+                             "starts, so the chain repeats exactly (default: identify draws one "
+                             "and records it, design uses its own default)")
     parser.add_argument("--design-args", default="",
                         help="with --all: extra arguments for beam-design, one string")
     parser.add_argument("--identify-args", default="",
@@ -280,13 +293,14 @@ def _run_chain(args: argparse.Namespace, out: Path) -> None:
     common = ["--rig", args.rig, "--out", str(out), "--live", args.live]
     if args.backend:
         common += ["--backend", args.backend]
-    code = run_experiment("beam-identify", common + args.identify_args.split())
+    seed = [] if args.seed is None else ["--seed", str(args.seed)]
+    code = run_experiment("beam-identify", common + seed + args.identify_args.split())
     if code:
         raise LabrigError(f"beam-identify ended with exit code {code}; beam-80hz --all stopped")
     identified = _newest_run(out, "beam-identify", "labrig run beam-identify")
     code = run_experiment("beam-design", ["--model", str(identified), "--out", str(out),
                                           "--live", args.live, "--rig", args.rig]
-                          + args.design_args.split())
+                          + seed + args.design_args.split())
     if code:
         raise LabrigError(f"beam-design ended with exit code {code}; beam-80hz --all stopped")
 

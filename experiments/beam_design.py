@@ -2,11 +2,13 @@
 
 What it does, in order (each step is a section of ``main`` below):
 
-1. The design model: the identified two-input model (act1, act2 -> sensor) of the newest
-   ``beam-identify`` run in ``--out`` (or ``--model``: a run folder, run file or
-   ``file.h5:/group``), made continuous by inverting its zero-order hold
-   (:func:`labrig.ident.d2c`). The loop's latency (one sample, plus half a sample of the DAC's
-   hold) is put in front of Act1 as a second-order Pade approximation, so the design sees it.
+1. The design model: the identified two-input model (act1, act2 -> sensor readings) of the
+   newest ``beam-identify`` run in ``--out`` (or ``--model``: a run folder, run file or
+   ``file.h5:/group``; from a run, ``beam14_readings``, which includes the sensor's front end,
+   the 0.41 Hz high-pass the loop sees, when the run has it, else ``beam14``), made continuous
+   by inverting its zero-order hold (:func:`labrig.ident.d2c`). The loop's latency (one sample,
+   plus half a sample of the DAC's hold) is put in front of Act1 as a second-order Pade
+   approximation, so the design sees it.
 2. The generalised plant (:func:`labrig.synthesis.augmented_plant`), in the units of the test:
 
    - exogenous inputs: ``d_act2``, the Act2 disturbance, through the disturbance model ``Wd``
@@ -18,20 +20,34 @@ What it does, in order (each step is a section of ``main`` below):
      the commands, as the loop applies it.
 
    Through the reference channel the closed loop is ``Wp S`` (S the sensitivity), so ``Wp`` is
-   the inverse of the wanted sensitivity: ``WP_PEAK`` at 80 Hz (``|S(80 Hz)| <= 1 / WP_PEAK``:
-   the rejection), falling to ``1 / MAX_SENSITIVITY`` away from it (``|S| <= 2``, a modulus
-   margin of 0.5, so no band is amplified by more than 6 dB). Through the disturbance channel
-   it is ``Wp S G2 Wd``: the 80 Hz sine itself. ``Wu`` is a high-pass shelf, 1 below
-   ``ROLLOFF_HZ[0]`` and 100 above ``ROLLOFF_HZ[1]``: the control effort at 80 Hz only has to
-   stay inside the voltage limit, while above 150 Hz the controller's gain must roll off. This
-   is what protects the modes the 14th-order model does not have, or has wrong (the simulator
-   and the real beam have more), from spillover.
-3. ``hinfstruct`` (:mod:`labrig.synthesis`) tunes a 5th-order state-space controller
-   (:class:`~labrig.synthesis.StateSpaceBlock`) from a resonant controller at 80 Hz
-   (:func:`resonant_start`, about 83 % on its own, the block's deterministic start) and
-   ``--starts`` random ones; the time axis is scaled by the 80 Hz angular frequency first
-   (``s' = s / w0``) so the controller's coefficients are of order one. The full-order optimum
-   of the same plant (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it.
+   the inverse of the wanted sensitivity: ``1 / MAX_SENSITIVITY`` everywhere (``|S| <= 2``, a
+   modulus margin of 0.5, so no band is amplified by more than 6 dB) plus a narrow peak of
+   ``WP_PEAK`` at 80 Hz, ``WP_DAMPING`` wide (+-0.4 Hz): the rejection. Through the disturbance
+   channel it is ``Wp S G2 Wd``, the 80 Hz sine itself, so at 80 Hz both channels ask for the
+   rejection (``|S(80 Hz)| <= gamma / (sqrt(2) WP_PEAK)``). The bounds hold when the optimum
+   ``gamma`` is at most 1, which the weights are chosen for: the disturbance is one line, so
+   only a narrow notch is asked for. An earlier, wide peak (+-8 Hz at ``|S| <= 1/20``) was in
+   conflict with ``|S| <= 2`` next to it (the notch's waterbed) and with the modes: gamma came
+   out at 3.5, which relaxes every bound by that factor (|S| = 4 below 8 Hz, where the
+   controller's static gain met the beam's static compliance in positive feedback), and the
+   wide notch was shallow (87 %). ``Wu`` is a high-pass shelf, 1 below ``ROLLOFF_HZ[0]`` and
+   100 above ``ROLLOFF_HZ[1]``: the control effort at 80 Hz only has to stay inside the voltage
+   limit, while above 150 Hz the controller's gain must roll off. This protects the modes the
+   model does not have, or has wrong (the simulator and the real beam have more), from
+   spillover.
+3. ``hinfstruct`` (:mod:`labrig.synthesis`) tunes a stable 5th-order state-space controller
+   (:class:`~labrig.synthesis.StateSpaceBlock` with ``stable=True``: it runs while off and is
+   safe to switch) from a resonant controller at 80 Hz (:func:`resonant_start`, the block's
+   deterministic start; the internal model of the sine) and ``--starts`` random ones, in
+   parallel, the best kept; the time axis is scaled by the 80 Hz angular frequency first
+   (``s' = s / w0``) so the controller's coefficients are of order one. The optimizer's
+   stabilisation phase only has to reach a stable loop (``STAB_MARGIN``): its default target, a
+   spectral abscissa of -0.1 w0 = -50 rad/s, is out of reach for any controller (the beam's
+   modes have 1 % damping, -0.6 rad/s at 10 Hz), and chasing it for the whole iteration budget
+   left the H-infinity phase in poorer minima (gamma 1.2 instead of 0.65 on the same model)
+   and took most of the time. ``--reference`` also computes the full-order optimum of the same
+   plant (:func:`labrig.synthesis.hinfsyn_reference`, an LMI solve that takes longer than the
+   design).
 4. Discretisation for the loop rate by the bilinear (Tustin) transform prewarped at 80 Hz, so the
    controller's gain and phase are exact at the disturbance frequency; then the predicted
    closed loop of the discrete controller with the discrete identified model and the one-sample
@@ -42,7 +58,8 @@ What it does, in order (each step is a section of ``main`` below):
    weights, gammas and predictions as metrics; figure ``beam_design.png`` (Bode magnitude of the
    plant, controller and loop gain; sensitivity against ``1 / Wp``).
 
-Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 1] [--rig beam]``.
+Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 1] [--seed 0]
+[--reference] [--rig beam]``.
 """
 
 from __future__ import annotations
@@ -92,6 +109,7 @@ MAX_ITERATIONS = 60          # per start and phase (about 1.5 s of CPU each here
 STAB_MARGIN = 1e-4           # stabilisation phase target, in units of w0: stable is enough
 SEED = 0
 MODEL_NAME = "beam14"        # the identified model's name in a beam-identify run
+READINGS_MODEL_NAME = "beam14_readings"  # the same with the sensor's front end (newer runs)
 CONTROL, DISTURBANCE, SENSOR = "act1", "act2", "sensor"
 
 
@@ -428,8 +446,14 @@ def predict(identified: control.StateSpace, G: control.StateSpace, Kd: control.S
 
 
 def load_model(source: str | Path) -> control.StateSpace:
-    """The identified model named by ``source``: a beam-identify run folder or run file (its
-    ``/results/models/beam14``), or a ``file.h5:/group`` reference / model file."""
+    """The identified model named by ``source``: a beam-identify run folder or run file, or a
+    ``file.h5:/group`` reference / model file.
+
+    From a run, the model of what the loop sees: ``beam14_readings`` (patch volts to the sensor
+    readings, the sensor's front end included) when the run stores it, else ``beam14`` (older
+    runs identified the readings directly, front end included). Example:
+    ``load_model("runs/20261212T074545Z-b59bbc")``.
+    """
     text = str(source)
     path = Path(text)
     if path.is_dir():
@@ -441,8 +465,9 @@ def load_model(source: str | Path) -> control.StateSpace:
             return load_statespace(path)
         with run:
             models = run.results.models
-        if MODEL_NAME in models:
-            return models[MODEL_NAME]
+        for name in (READINGS_MODEL_NAME, MODEL_NAME):
+            if name in models:
+                return models[name]
         raise LabrigError(f"--model: {path} holds no model {MODEL_NAME!r} (models: "
                           f"{sorted(models) or 'none'}); is it a beam-identify run?")
     if path.suffix == ".h5" and ":" not in path.name:

@@ -77,6 +77,13 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert K.input_labels == ["sensor"] and K.output_labels == ["act1"]
         assert run.results.metrics["closed_loop_spectral_radius"].value < 1.0
         predicted = run.results.metrics["predicted_reduction_percent"].value
+        # the weights are met (gamma < 1), so |S| <= 2 on the design model, and the discrete
+        # loop on the identified model amplifies no band by more than 6 dB either
+        assert run.results.metrics["gamma"].value < 1.0
+        predicted_max_s = run.results.metrics["max_sensitivity"].value
+        assert predicted_max_s <= 2.0
+        # the controller is stable: it can be switched on and off safely
+        assert np.max(np.abs(np.linalg.eigvals(np.asarray(K.A)))) < 1.0
     with open_run(test) as run:
         assert run.status == "completed"
         params = run.metadata["parameters"]
@@ -96,11 +103,23 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert metrics["amplitude_before_v"].value == pytest.approx(before, rel=1e-9)
         assert run.headline[0] == "reduction_percent"
         assert f"reduction: {red.percent:.1f} % ({red.db:.1f} dB)" in printed
-        # the quick design (5 iterations from the resonant start) already removes most of the
-        # 80 Hz response, and the FEM rig (noise, quantisation, unmodelled modes, latency) agrees
-        # with the prediction on the identified model; the default design reaches > 80 %
-        assert red.percent >= 70.0
-        assert red.percent == pytest.approx(predicted, abs=3.0)
+        # the quick design (5 iterations from the resonant start) already removes almost all of
+        # the 80 Hz response, and the FEM rig (noise, quantisation, unmodelled modes, latency)
+        # agrees with the prediction on the identified model
+        assert red.percent >= 95.0
+        assert red.percent == pytest.approx(predicted, abs=1.5)
+        # |S| measured from the raw stream (sensor noise spectra with the controller on / off)
+        f_s, s_measured = analysis.spectrum_ratio(
+            y[int((FADE_S + SETTLE_S) * rate):int(SWITCH_ON_S * rate)],
+            y[int((SWITCH_ON_S + SETTLE_S) * rate):], rate, segment_s=1.3 / 4,
+            band_hz=(1 / 0.325, 0.45 * rate))
+        np.testing.assert_allclose(metrics["measured_sensitivity"].value, s_measured, rtol=1e-9)
+        assert np.max(s_measured) <= 2.0
+        assert metrics["measured_max_sensitivity"].value == pytest.approx(np.max(s_measured))
+        assert metrics["predicted_max_sensitivity"].value == pytest.approx(predicted_max_s)
+        # the notch: the band holding 80 Hz is the deepest, far below the rest
+        assert abs(f_s[np.argmin(s_measured)] - 80.0) < 10.0
+        assert np.min(s_measured) < 0.1 < np.median(s_measured)
         assert metrics["predicted_reduction_percent"].value == pytest.approx(predicted)
         # the disturbance reaches the sensor (far above the noise) before the switch-on
         assert before > 20 * 5e-3
@@ -234,3 +253,33 @@ def test_fade_in_and_load_controller_of_a_model_file(tmp_path):
     assert loaded.output_labels == ["act1"]
     with pytest.raises(LabrigError, match="does not exist"):
         b80.load_controller(tmp_path / "missing.h5")
+
+
+def test_spectrum_ratio_recovers_a_known_filter_from_noise():
+    """White noise through a resonant digital filter (scipy.signal.lfilter): the band ratios of
+    the spectra after / before match the filter's |H| (scipy.signal.freqz) averaged the same way,
+    an independent route; and bad arguments are named."""
+    from scipy import signal
+
+    rate = 5000.0
+    rng = np.random.default_rng(7)
+    n = rng.standard_normal(int(20 * rate))
+    # a resonance at 300 Hz (damping 0.05) plus a direct path: |H| from 0.5 to about 5
+    b, a = signal.iirpeak(300.0, 10.0, fs=rate)
+    y = 0.5 * n + 5.0 * signal.lfilter(b, a, n)
+    f, r = analysis.spectrum_ratio(n, y, rate, segment_s=0.5)
+    _, h = signal.freqz(b, a, worN=np.linspace(0, rate / 2, 1251), fs=rate)
+    grid = np.linspace(0, rate / 2, 1251)
+    H = np.abs(0.5 + 5.0 * h)
+    expected = np.interp(f, grid, H)
+    peak = np.argmax(r)
+    assert abs(f[peak] - 300.0) < 25.0     # 1/6-octave bands: 35 Hz wide at 300 Hz
+    smooth = (np.abs(f - 300.0) > 60.0)  # bands where |H| hardly varies inside a band
+    np.testing.assert_allclose(r[smooth], expected[smooth], rtol=0.1)
+    assert 3.0 < r[peak] < 5.6
+    with pytest.raises(ValueError, match="segment_s"):
+        analysis.spectrum_ratio(n[:100], y[:100], rate, segment_s=1.0)
+    with pytest.raises(ValueError, match="band_hz"):
+        analysis.spectrum_ratio(n, y, rate, band_hz=(10.0, 4000.0))
+    with pytest.raises(ValueError, match="1-D"):
+        analysis.spectrum_ratio(n.reshape(-1, 2), y, rate)
