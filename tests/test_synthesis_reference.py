@@ -1,5 +1,6 @@
-"""hinfsyn_reference: the verified full-order level against COMPleib's published LMI values and
-against SLICOT SB10AD, and the weights / augmented plant helpers against python-control."""
+"""hinfsyn_reference and lmi_bound: the full-order bound and verified controller against COMPleib's
+published full-order values, SLICOT SB10AD, an analytic singular optimum and SLICOT AB13DD, and the
+weights / augmented plant helpers against python-control."""
 
 from __future__ import annotations
 
@@ -18,54 +19,156 @@ from labrig.synthesis import (
     weight,
 )
 from labrig.synthesis.lft import split_plant
+from labrig.synthesis.lmi import lmi_bound
 from labrig.synthesis.reference import _regularise, riccati_feasible
 
-# Full-order optimal levels from the README of tests/data/compleib (an LMI solution).
-FULL_ORDER = {"AC2": 0.11149, "AC7": 0.03787, "HE1": 0.07362, "HE3": 0.79897, "DIS2": 0.94741}
+# Full-order column of tests/data/compleib/README.md (an LMI solution, 5 digits). AC4's published
+# 0.55845 is 2e-3 above what SB10AD and the LMIs both give (0.557291, verified by a controller
+# reaching 0.557291): AC4 is checked against SB10AD instead (test_regular_compleib_...).
+FULL_ORDER = {
+    "AC2": 0.11149, "AC3": 2.9675, "AC7": 0.03787, "AC8": 1.6165, "HE1": 0.07362,
+    "HE3": 0.79897, "REA1": 0.86172, "REA2": 1.1341, "DIS2": 0.94741, "DIS4": 0.73146,
+    "EB2": 1.7676,
+}
+PUBLISHED_RTOL = 1e-4  # the published values' 5 digits
+
+
+def _verified_by_ab13dd(P, ref, ny, nu):
+    """The controller's closed loop on P by SLICOT AB13DD (control.linfnorm), independently of
+    labrig's hinfnorm; the loop must be stable."""
+    closed = lft(P, ref.controller, ny, nu)
+    assert np.max(np.linalg.eigvals(closed.A).real) < 0
+    return float(control.linfnorm(closed, tol=1e-10)[0])
 
 
 @pytest.mark.parametrize("name", sorted(FULL_ORDER))
-def test_riccati_route_reaches_the_published_full_order_level(name):
+def test_compleib_full_order_bound_and_verified_controller(name):
     P, ny, nu = load_compleib(name)
     ref = hinfsyn_reference(P, ny, nu)
-    assert ref.method == "riccati"  # D21 or D12 rank deficient: SB10AD's conditions fail
-    # verified: the controller's closed loop on the original plant has exactly this norm
-    assert ref.gamma == pytest.approx(hinfnorm(lft(P, ref.controller, ny, nu))[0], rel=1e-9)
-    assert ref.gamma == pytest.approx(FULL_ORDER[name], rel=2e-4)
-    assert ref.gamma >= ref.gamma_reported * (1 - 1e-6)
+    published = FULL_ORDER[name]
+    # the bound: the published optimum within its digits, never above the verified controller
+    assert ref.bound == pytest.approx(published, rel=max(PUBLISHED_RTOL, ref.bound_tol))
+    assert ref.bound <= ref.gamma
+    # the controller: its closed loop on the original plant has the norm reported (hinfnorm
+    # against AB13DD: 1e-6, and 5e-6 on AC8, whose SB10AD closed loop has cond(A) ~ 1e12)
+    assert ref.gamma == pytest.approx(_verified_by_ab13dd(P, ref, ny, nu), rel=1e-5)
+    assert ref.gamma == pytest.approx(published, rel=2e-4)
 
 
-def test_sb10ad_route_and_riccati_route_agree():
-    """A plant meeting SB10AD's rank conditions: both routes give the same verified level."""
-    rng = np.random.default_rng(1)
-    n, nw, nu, nz, ny = 3, 2, 1, 2, 1
-    A = rng.standard_normal((n, n)) - np.eye(n)
+def test_routes_on_compleib():
+    """Singular problems (D12 or D21 rank deficient) take the LMI route; AC8, regular, SB10AD."""
+    P, ny, nu = load_compleib("HE1")  # D21 = 0
+    assert hinfsyn_reference(P, ny, nu).method == "lmi"
+    P, ny, nu = load_compleib("AC8")
+    assert hinfsyn_reference(P, ny, nu).method == "sb10ad"
+
+
+def test_regular_compleib_problems_agree_with_sb10ad():
+    """AC4 and AC8 meet SB10AD's rank conditions: SB10AD's optimal level, the LMI bound and the
+    exact Riccati bisection agree."""
+    for name in ("AC4", "AC8"):
+        P, ny, nu = load_compleib(name)
+        _, _, gamma_sb10ad, _ = control.hinfsyn(P, ny, nu)
+        lmi = lmi_bound(split_plant(P, ny, nu))
+        assert lmi.gamma == pytest.approx(gamma_sb10ad, rel=1e-4)
+        exact = hinfsyn_reference(P, ny, nu, method="riccati")
+        assert exact.regularization == 0.0
+        assert exact.bound == pytest.approx(gamma_sb10ad, rel=1e-5)
+
+
+def _random_regular_plant(seed, n=5, nw=3, nu=2, nz=3, ny=2):
+    """A random plant meeting SB10AD's rank conditions (D12, D21 of full rank, D11 != 0), open
+    loop stable or unstable."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(-0.5, 0.5)) * np.eye(n)
     B = rng.standard_normal((n, nw + nu))
     C = rng.standard_normal((nz + ny, n))
     D = np.zeros((nz + ny, nw + nu))
+    D[nz - nu : nz, nw:] = rng.uniform(0.5, 2.0) * np.eye(nu)
+    D[nz:, nw - ny : nw] = rng.uniform(0.5, 2.0) * np.eye(ny)
+    D[:nz, :nw] += 0.3 * rng.standard_normal((nz, nw))
+    return control.ss(A, B, C, D), ny, nu
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lmi_bound_matches_sb10ad_on_random_regular_plants(seed):
+    P, ny, nu = _random_regular_plant(seed)
+    _, _, gamma_sb10ad, _ = control.hinfsyn(P, ny, nu)
+    lmi = lmi_bound(split_plant(P, ny, nu))
+    assert lmi.gamma == pytest.approx(gamma_sb10ad, rel=1e-4)
+    assert lmi.tol < 1e-4
+
+
+@pytest.mark.parametrize(("a", "rho"), [(-1.0, 1.0), (-2.0, 0.5), (1.0, 1.0), (0.5, 0.3)])
+def test_singular_state_feedback_problem_has_its_analytic_optimum(a, rho):
+    """``x' = a x + w + u``, ``z = [x; rho u]``, ``y = x`` (noise free: D21 = 0, singular). The
+    state-feedback Riccati equation ``2 a X - X^2 (1/rho^2 - 1/gamma^2) + 1 = 0`` has a
+    stabilising solution X >= 0 exactly for gamma > 1/sqrt(a^2 + 1/rho^2) when a < 0, and for
+    gamma > rho when a >= 0 (an infimum no controller attains)."""
+    P = control.ss([[a]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, rho], [0, 0]])
+    optimum = 1.0 / np.sqrt(a * a + 1.0 / rho**2) if a < 0 else rho
+    ref = hinfsyn_reference(P, 1, 1)
+    assert ref.method == "lmi"
+    assert ref.bound == pytest.approx(optimum, rel=max(1e-4, ref.bound_tol))
+    assert ref.bound_tol < 1e-3
+    assert optimum * (1 - 1e-6) <= ref.gamma <= optimum * (1 + 1e-3)
+    assert ref.gamma == pytest.approx(_verified_by_ab13dd(P, ref, 1, 1), rel=1e-6)
+
+
+def test_sb10ad_route_and_riccati_route_agree():
+    """A plant meeting SB10AD's rank conditions: SB10AD and the exact bisection give the same
+    bound and verified level."""
+    rng = np.random.default_rng(1)
+    n, nw, nu, nz, ny = 3, 2, 1, 2, 1
+    D = np.zeros((nz + ny, nw + nu))
     D[nz - 1, nw:] = 1.0  # D12 full column rank
     D[nz:, nw - 1] = 1.0  # D21 full row rank
-    P = control.ss(A, B, C, D)
+    P = control.ss(rng.standard_normal((n, n)) - np.eye(n), rng.standard_normal((n, nw + nu)),
+                   rng.standard_normal((nz + ny, n)), D)
     a = hinfsyn_reference(P, ny, nu)
     b = hinfsyn_reference(P, ny, nu, method="riccati")
-    assert a.method == "sb10ad" and b.method == "riccati"
+    assert a.method == "sb10ad" and b.method == "riccati" and b.regularization == 0.0
+    assert a.bound == pytest.approx(b.bound, rel=1e-5)
     assert a.gamma == pytest.approx(b.gamma, rel=1e-4)
     for r in (a, b):
         assert r.gamma == pytest.approx(hinfnorm(lft(P, r.controller, ny, nu))[0], rel=1e-9)
+        assert r.bound <= r.gamma * (1 + r.bound_tol)
+
+
+def test_exact_riccati_bound_is_a_rejected_level():
+    """On a regular plant the bisection's bound is a level the (necessary and sufficient)
+    two-Riccati test rejects, and a level just above it is accepted."""
+    P, ny, nu = load_compleib("EB2")
+    ref = hinfsyn_reference(P, ny, nu, method="riccati")
+    parts = split_plant(P, ny, nu)
+    assert not riccati_feasible(parts, ref.bound)
+    assert riccati_feasible(parts, ref.bound * (1 + 3 * ref.bound_tol))
 
 
 def test_riccati_test_brackets_the_level():
     P, ny, nu = load_compleib("HE1")
-    ref = hinfsyn_reference(P, ny, nu)
+    ref = hinfsyn_reference(P, ny, nu, method="riccati")
+    assert ref.regularization > 0  # singular: the regularised route
     parts = split_plant(_regularise(P, ny, nu, ref.regularization), ny, nu)
     assert riccati_feasible(parts, ref.gamma_reported * 1.001)
     assert not riccati_feasible(parts, ref.gamma_reported * 0.999)
+    assert ref.bound <= ref.gamma
+
+
+def test_lmi_bound_argument_errors():
+    P, ny, nu = load_compleib("AC2")
+    with pytest.raises(ValueError, match="passes"):
+        lmi_bound(split_plant(P, ny, nu), passes=0)
+    Pd = control.ss(P.A * 0.01, P.B, P.C, P.D, 0.1)
+    with pytest.raises(ValueError, match="continuous"):
+        lmi_bound(split_plant(Pd, ny, nu))
 
 
 def test_bad_method_is_rejected():
     P, ny, nu = load_compleib("AC2")
     with pytest.raises(ValueError, match="method"):
-        hinfsyn_reference(P, ny, nu, method="lmi")
+        hinfsyn_reference(P, ny, nu, method="bogus")
     with pytest.raises(ValueError, match="full column rank"):
         hinfsyn_reference(P, ny, nu, method="sb10ad")
 

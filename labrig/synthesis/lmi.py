@@ -45,6 +45,7 @@ Example::
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -147,9 +148,14 @@ def _solve(p: _Scaled, TR: np.ndarray, TS: np.ndarray) -> tuple[float, np.ndarra
         0.5 * (coupling + coupling.T) >> 0,
     ]
     problem = cp.Problem(cp.Minimize(g), constraints)
-    problem.solve(
-        solver=cp.CLARABEL, tol_feas=SOLVER_TOL, tol_gap_rel=SOLVER_TOL, tol_gap_abs=SOLVER_TOL
-    )
+    with warnings.catch_warnings():
+        # cvxpy warns on "optimal_inaccurate"; such a pass is kept and its level judged by the
+        # spread over the passes (LmiBound.tol)
+        warnings.simplefilter("ignore", UserWarning)
+        problem.solve(
+            solver=cp.CLARABEL, tol_feas=SOLVER_TOL, tol_gap_rel=SOLVER_TOL,
+            tol_gap_abs=SOLVER_TOL,
+        )
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or g.value is None:
         raise RuntimeError(f"the LMI solver stopped with status {problem.status!r}")
     Rv = TR @ Rt.value @ TR.T

@@ -1,30 +1,43 @@
-"""The optimal full-order H-infinity level of a plant, always verified on the plant itself.
+"""The optimal full-order H-infinity level of a plant (a bound) and a controller verified on it.
 
-``hinfsyn_reference`` is the bound a structured design is compared with: no controller of any order
-or structure reaches a lower closed-loop norm. Two routes:
+``hinfsyn_reference`` gives what a structured design is compared with: ``bound``, the level no
+controller of any order or structure beats (up to ``bound_tol``), and a full-order controller whose
+closed-loop norm on the plant itself, recomputed by :func:`hinfnorm`, is ``gamma >= bound``. Routes
+(``method`` of the result):
 
-- ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), used when its rank
-  conditions hold (D12 of full column rank, D21 of full row rank); when its controller does not
-  achieve the level it reports, the Riccati route is taken as well and the lower verified level
-  kept;
-- ``"riccati"``: otherwise (or when SB10AD fails), the plant is regularised by ``eps`` (extra
-  performance outputs ``eps [x; u]`` and exogenous inputs ``eps [w_x; w_y]``, which can only raise
-  the optimal level and restore the rank conditions), the level is found by a bisection on gamma
-  with the two-Riccati test in the general form with D11 (Doyle, Glover, Khargonekar & Francis
-  1989, "State-space solutions to standard H2 and H-infinity control problems"; Glover & Doyle
-  1988, "State-space formulae for all stabilizing controllers that satisfy an H-infinity-norm bound
-  and relations to risk sensitivity"), and a controller at that level comes from SLICOT SB10FD.
+- ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), taken when its rank
+  conditions hold (D12 of full column rank, D21 of full row rank), the plant has at most
+  ``SB10AD_MAX_STATES`` states (its gamma iteration took 171 s on the plate's 48-state design
+  plant) and its controller achieves the level it reports (to 1e-4); ``bound`` is that level;
+- ``"riccati"`` on a regular plant (the same rank conditions; larger plants, or SB10AD's controller
+  misses its level): a bisection on gamma with the exact two-Riccati test in the general form with
+  D11 (Doyle, Glover, Khargonekar & Francis 1989, "State-space solutions to standard H2 and
+  H-infinity control problems"; Glover & Doyle 1988, "State-space formulae for all stabilizing
+  controllers that satisfy an H-infinity-norm bound and relations to risk sensitivity") on the
+  plant itself (``regularization = 0``). The test is necessary and sufficient there, so the highest
+  level it rejects is a lower bound: ``bound`` is that level, ``bound_tol`` the bisection's
+  ``rtol``. The controller is SLICOT SB10FD's central controller slightly above the level;
+- ``"lmi"`` on a singular plant (rank conditions fail) of at most ``LMI_MAX_STATES`` states: the
+  Gahinet-Apkarian projected LMIs (:mod:`labrig.synthesis.lmi`) give ``bound``; the controller
+  comes from the regularised Riccati route below. A singular problem's optimum is an infimum that
+  no controller attains, and an interior-point solver approaches it from above: ``bound`` is the
+  lower of the LMI level and the verified ``gamma``, ``bound_tol`` the LMI's accuracy estimate
+  widened by any excess of its level over ``gamma``;
+- ``"riccati"`` on a larger singular plant: the plant is regularised by ``eps`` (extra performance
+  outputs ``eps [x; u]`` and exogenous inputs ``eps [w_x; w_y]``, which can only raise the
+  optimal level), bisection and SB10FD as above, over decreasing eps. The regularised level is an
+  achievable level, not a lower bound: ``bound`` is the lower of it and ``gamma``, ``bound_tol``
+  the relative change between the last two eps (an estimate only; ``regularization`` > 0 says so).
 
-Either way the returned ``gamma`` is the H-infinity norm of the closed loop of the returned
-controller with the *original* plant, recomputed by :func:`hinfnorm` (SB10AD's reported gamma, and
-the regularised level, can be lower than what the controller achieves).
+A plant with D22 != 0 is solved without D22 and the controller transformed back
+(``K = K0 (I + D22 K0)^-1``), which leaves the optimal level unchanged.
 
 Example::
 
     >>> import control, numpy as np
     >>> P = control.ss([[1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [2, 0]])
     >>> ref = hinfsyn_reference(P, nmeas=1, ncon=1)
-    >>> ref.method, ref.gamma >= ref.gamma_reported * (1 - 1e-9)
+    >>> ref.method, ref.gamma >= ref.bound * (1 - ref.bound_tol)
     ('sb10ad', True)
 """
 
@@ -40,19 +53,32 @@ import slycot
 
 from labrig.synthesis.hinfnorm import hinfnorm
 from labrig.synthesis.lft import PlantParts, lft, split_plant
+from labrig.synthesis.lmi import LMI_MAX_STATES, lmi_bound
+
+SB10AD_MAX_STATES = 20
+"""Largest plant order for which ``method="auto"`` tries SB10AD on a regular plant."""
+
+METHODS = ("auto", "sb10ad", "riccati", "lmi")
 
 
 @dataclass(frozen=True)
 class ReferenceResult:
-    """``gamma``: the verified closed-loop norm of ``controller`` on the plant; ``gamma_reported``:
-    the level the solver reported (SB10AD's gamma, or the regularised bisection level);
-    ``method``: ``"sb10ad"`` or ``"riccati"``; ``regularization``: the eps used (0 for SB10AD)."""
+    """Result of :func:`hinfsyn_reference`.
+
+    ``bound``: the optimal full-order level (no controller reaches a lower closed-loop norm, up to
+    the relative tolerance ``bound_tol``); ``gamma``: the verified closed-loop norm of
+    ``controller`` on the plant (``>= bound``); ``gamma_reported``: the level the solver reported
+    for its controller (SB10AD's gamma, or the bisection level); ``method``: ``"sb10ad"``,
+    ``"riccati"`` or ``"lmi"``; ``regularization``: the eps of the plant the controller was
+    designed on (0: the plant itself)."""
 
     gamma: float
     gamma_reported: float
     controller: control.StateSpace
     method: str
     regularization: float
+    bound: float
+    bound_tol: float
 
 
 def _full_rank(M: np.ndarray, rows: bool) -> bool:
@@ -162,6 +188,9 @@ def _verified(P: control.StateSpace, K: control.StateSpace, nmeas: int, ncon: in
     return float(hinfnorm(lft(P, K, nmeas, ncon))[0])
 
 
+Undo = Callable[[control.StateSpace], control.StateSpace]
+
+
 def hinfsyn_reference(
     P: control.StateSpace,
     nmeas: int,
@@ -170,22 +199,26 @@ def hinfsyn_reference(
     rtol: float = 1e-6,
     method: str = "auto",
 ) -> ReferenceResult:
-    """Optimal full-order H-infinity level of P, verified on P (see the module docstring).
+    """Optimal full-order H-infinity level of P and a controller verified on P (module docstring).
 
     P (continuous ``control.StateSpace``) has inputs ``[w; u]`` and outputs ``[z; y]``;
-    ``method`` is ``"auto"`` (SB10AD when its rank conditions hold, else the Riccati route),
-    ``"sb10ad"`` or ``"riccati"``. The Riccati route tries eps = ``regularization`` times 10, 1,
-    0.1 and 0.01 (relative to the largest entry of P's matrices) until two agree to 1e-5, and keeps
-    the lowest verified level; ``rtol`` is the relative accuracy of its bisection on gamma.
+    ``method`` is ``"auto"`` (the routes of the module docstring), ``"sb10ad"`` (regular plants
+    only), ``"riccati"`` (exact on a regular plant, regularised otherwise) or ``"lmi"`` (the LMI
+    bound for any plant; its cost grows like ``n^6``, see :mod:`labrig.synthesis.lmi`). The
+    regularised route tries eps = ``regularization`` times 10, 1, 0.1 and 0.01 (relative to the
+    largest entry of P's matrices) until two levels agree to 1e-5; ``rtol`` is the relative
+    accuracy of the bisections on gamma.
 
     Example::
 
-        >>> import control, numpy as np
+        >>> import control
         >>> P = control.ss([[1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [0, 0]])
-        >>> ref = hinfsyn_reference(P, 1, 1)          # D21 = 0: the Riccati route
-        >>> ref.method, round(ref.gamma, 3)
-        ('riccati', 1.0)
+        >>> ref = hinfsyn_reference(P, 1, 1)          # D21 = 0: singular, the LMI route
+        >>> ref.method, round(ref.bound, 3), round(ref.gamma, 3)
+        ('lmi', 1.0, 1.0)
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     parts = split_plant(P, nmeas, ncon)
     if parts.dt != 0:
         raise ValueError("hinfsyn_reference needs a continuous-time plant (P.dt == 0)")
@@ -201,60 +234,117 @@ def hinfsyn_reference(
             return K0
         return control.feedback(K0, control.ss([], [], [], D22), sign=-1)
 
-    if method not in ("auto", "sb10ad", "riccati"):
-        raise ValueError(f"method must be 'auto', 'sb10ad' or 'riccati', got {method!r}")
+    n = parts.A.shape[0]
     regular = _full_rank(parts.D12, rows=False) and _full_rank(parts.D21, rows=True)
     if method == "sb10ad" and not regular:
         raise ValueError(
             "method='sb10ad' needs D12 of full column rank and D21 of full row rank"
         )
-    if regular and method != "riccati":
-        try:
-            K0, _, gam, _ = control.hinfsyn(P0, nmeas, ncon)
-        except Exception:  # noqa: BLE001 - SB10AD signals failures of its assumptions by raising
-            K0 = None
-        if K0 is not None:
-            K = undo_d22(K0)
-            found = ReferenceResult(_verified(P, K, nmeas, ncon), float(gam), K, "sb10ad", 0.0)
-            if method == "sb10ad" or found.gamma <= found.gamma_reported * (1 + 1e-4):
-                return found
-            # SB10AD's controller does not achieve its reported level: take the Riccati route
-            # as well and keep whichever verified level is lower.
-            other = _riccati_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22)
-            return other if other is not None and other.gamma < found.gamma else found
-    best = _riccati_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22)
-    if best is None:
+    if method == "sb10ad":
+        found = _sb10ad_reference(P, P0, nmeas, ncon, undo_d22)
+        if found is None:
+            raise ValueError("P: SB10AD found no stabilising controller")
+        return found
+    if method == "lmi":
+        return _lmi_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22, regular)
+    if regular:
+        early = None
+        if method == "auto" and n <= SB10AD_MAX_STATES:
+            early = _sb10ad_reference(P, P0, nmeas, ncon, undo_d22)
+            if early is not None and early.gamma <= early.gamma_reported * (1 + 1e-4):
+                return early
+        exact = _riccati_route(P, P0, nmeas, ncon, 0.0, rtol, undo_d22)
+        if exact is not None:
+            if early is not None and early.gamma < exact.gamma:
+                # the exact bisection's bound with SB10AD's better controller
+                return ReferenceResult(early.gamma, early.gamma_reported, early.controller,
+                                       "riccati", 0.0, exact.bound, exact.bound_tol)
+            return exact
+    if method == "auto" and n <= LMI_MAX_STATES:
+        return _lmi_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22, regular)
+    return _no_controller_check(_regularised_reference(P, P0, nmeas, ncon, regularization, rtol,
+                                                       undo_d22))
+
+
+def _no_controller_check(found: ReferenceResult | None) -> ReferenceResult:
+    if found is None:
         raise ValueError(
             "P: no stabilising full-order controller was found (is (A, B2) stabilisable and "
             "(C2, A) detectable?)"
         )
-    return best
+    return found
 
 
-def _riccati_reference(
+def _sb10ad_reference(
+    P: control.StateSpace, P0: control.StateSpace, nmeas: int, ncon: int, undo_d22: Undo
+) -> ReferenceResult | None:
+    """SB10AD's controller verified on P; ``bound`` is SB10AD's optimal level, its tolerance the
+    default GTOL (sqrt of the machine epsilon). None when SB10AD raises."""
+    try:
+        K0, _, gam, _ = control.hinfsyn(P0, nmeas, ncon)
+    except Exception:  # noqa: BLE001 - SB10AD signals failures of its assumptions by raising
+        return None
+    K = undo_d22(K0)
+    gamma = _verified(P, K, nmeas, ncon)
+    level = float(gam)
+    return ReferenceResult(gamma, level, K, "sb10ad", 0.0, min(level, gamma),
+                           float(np.sqrt(np.finfo(float).eps)))
+
+
+def _lmi_reference(
     P: control.StateSpace,
     P0: control.StateSpace,
     nmeas: int,
     ncon: int,
     regularization: float,
     rtol: float,
-    undo_d22: Callable[[control.StateSpace], control.StateSpace],
+    undo_d22: Undo,
+    regular: bool,
+) -> ReferenceResult:
+    """The LMI bound with the controller of the exact (regular plant) or regularised Riccati
+    route; ``bound`` never above the verified ``gamma`` (module docstring)."""
+    lmi = lmi_bound(split_plant(P0, nmeas, ncon))
+    ctrl = _riccati_route(P, P0, nmeas, ncon, 0.0, rtol, undo_d22) if regular else None
+    if ctrl is None:
+        ctrl = _regularised_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22)
+    ctrl = _no_controller_check(ctrl)
+    excess = max(0.0, (lmi.gamma - ctrl.gamma) / ctrl.gamma)
+    return ReferenceResult(
+        ctrl.gamma, ctrl.gamma_reported, ctrl.controller, "lmi", ctrl.regularization,
+        min(lmi.gamma, ctrl.gamma), max(lmi.tol, excess),
+    )
+
+
+def _regularised_reference(
+    P: control.StateSpace,
+    P0: control.StateSpace,
+    nmeas: int,
+    ncon: int,
+    regularization: float,
+    rtol: float,
+    undo_d22: Undo,
 ) -> ReferenceResult | None:
-    """The Riccati route over several eps; the lowest verified level, None if all fail."""
+    """The regularised Riccati route over several eps: the lowest verified level, with ``bound``
+    the lowest regularised level (or gamma if lower) and ``bound_tol`` the relative change of the
+    level between the last two eps; None if every eps fails."""
     scale = max(1.0, float(np.max(np.abs(np.block([[P.A, P.B], [P.C, P.D]])))))
     best: ReferenceResult | None = None
-    previous = np.inf
+    levels: list[float] = []
     for factor in (10.0, 1.0, 0.1, 0.01):
         eps = regularization * factor * scale
         found = _riccati_route(P, P0, nmeas, ncon, eps, rtol, undo_d22)
         if found is None:
             continue
+        levels.append(found.gamma_reported)
         if best is None or found.gamma < best.gamma:
             best = found
-        if abs(found.gamma - previous) <= 1e-5 * found.gamma:
+        if len(levels) > 1 and abs(levels[-1] - levels[-2]) <= 1e-5 * levels[-1]:
             break
-        previous = found.gamma
-    return best
+    if best is None:
+        return None
+    change = abs(levels[-1] - levels[-2]) / levels[-1] if len(levels) > 1 else 1.0
+    return ReferenceResult(best.gamma, best.gamma_reported, best.controller, "riccati",
+                           best.regularization, min(min(levels), best.gamma), max(change, rtol))
 
 
 def _riccati_route(
@@ -264,11 +354,13 @@ def _riccati_route(
     ncon: int,
     eps: float,
     rtol: float,
-    undo_d22: Callable[[control.StateSpace], control.StateSpace],
+    undo_d22: Undo,
 ) -> ReferenceResult | None:
-    """Bisection with :func:`riccati_feasible` on the plant regularised by ``eps``, a controller
-    from SB10FD slightly above the level, verified on P; None when a step fails numerically."""
-    pr = split_plant(_regularise(P0, nmeas, ncon, eps), nmeas, ncon)
+    """Bisection with :func:`riccati_feasible` on P0 (``eps == 0``, a regular plant) or on P0
+    regularised by ``eps``, and a controller from SB10FD slightly above the level, verified on P.
+    ``bound`` is the highest level the test rejected. None when a step fails numerically."""
+    plant = P0 if eps == 0 else _regularise(P0, nmeas, ncon, eps)
+    pr = split_plant(plant, nmeas, ncon)
     lo, hi = 0.0, 1.0
     while not riccati_feasible(pr, hi):
         lo, hi = hi, 2.0 * hi
@@ -286,7 +378,7 @@ def _riccati_route(
     C = np.vstack([pr.C1, pr.C2])
     D = np.block([[pr.D11, pr.D12], [pr.D21, pr.D22]])
     best: tuple[float, control.StateSpace] | None = None
-    for margin in (1e-5, 1e-4, 1e-3, 1e-2):
+    for margin in (1e-5, 1e-4, 1e-3, 1e-2, 3e-2):
         level = hi * (1 + margin)
         try:
             Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, nw + nu, nz + ny, ncon, nmeas, level, A, B, C, D)
@@ -300,4 +392,4 @@ def _riccati_route(
             break
     if best is None:
         return None
-    return ReferenceResult(best[0], float(hi), best[1], "riccati", eps)
+    return ReferenceResult(best[0], float(hi), best[1], "riccati", eps, lo, rtol)
