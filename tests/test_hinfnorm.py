@@ -14,6 +14,7 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 import slycot
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -393,6 +394,38 @@ def test_hamiltonian_eigenvalue_routes_agree() -> None:
         assert spectral_distance(np.linalg.eigvals(Hs), lam) <= 1e-10 * scale
         mu = lam[lam.imag > 0] ** 2  # one of each +-lambda (no real ones here)
         assert spectral_distance(ham.squared_eigvals(), mu) <= 1e-10 * scale**2
+
+
+@pytest.mark.parametrize("kind", ["modal", "modal_d", "random_d", "discrete"])
+def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
+    # the isotropic Arnoldi with selective reorthogonalisation, against numpy's eigenvalues of the
+    # 2n x 2n Hamiltonian squared, below, at and above the norm
+    from labrig.synthesis._hamiltonian import Hamiltonian, balance
+
+    rng = np.random.default_rng(len(kind))
+    if kind == "modal":
+        sys = modal_system(120, 25, 25, rng)
+    elif kind == "modal_d":
+        sys = modal_system(80, 5, 3, rng, zeta=(0.001, 0.05), with_d=True)
+    elif kind == "random_d":
+        sys = random_stable(rng, 60, 4, 3, False, True)
+    else:
+        sys = control.c2d(modal_system(60, 10, 10, rng), 1e-4)
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    gamma = hinfnorm(sys)[0]
+    if sys.dt:
+        hin = importlib.import_module("labrig.synthesis.hinfnorm")
+        A, B, C, D = hin._bilinear(A, B, C, D)
+    A, B, C = balance(A, B, C)
+    d_norm = float(np.linalg.norm(D, 2))
+    for level in (d_norm + 0.7 * (gamma - d_norm), gamma * (1 + 1e-8), 1.5 * gamma):
+        ham = Hamiltonian(A, B, C, D, level)
+        lam = np.linalg.eigvals(ham.dense())
+        mu = ham.squared_eigvals()
+        # each mu is a double eigenvalue of H^2: match it twice against lam^2
+        d = np.abs(np.concatenate((mu, mu))[:, None] - (lam**2)[None, :])
+        rows, cols = scipy.optimize.linear_sum_assignment(d)
+        assert d[rows, cols].max() <= 1e-11 * ham.norm_estimate() ** 2
 
 
 def test_hessenberg_eigenvalues_against_numpy() -> None:

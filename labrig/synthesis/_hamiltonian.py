@@ -29,6 +29,7 @@ wrong answer.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 
 import numpy as np
@@ -96,6 +97,19 @@ def hessenberg_eigvals(Hk: np.ndarray) -> np.ndarray:
     if info.value != 0:
         return np.linalg.eigvals(Hk)
     return wr + 1j * wi
+
+
+@functools.lru_cache(maxsize=8)
+def _seeded_unit_vector(size: int) -> np.ndarray:
+    w = np.random.default_rng(20011).standard_normal(size)
+    w /= math.sqrt(w @ w)
+    w.flags.writeable = False
+    return w
+
+
+def _start_vector(size: int) -> np.ndarray:
+    """A fixed pseudo-random unit vector (size,) (the Arnoldi start: reproducible results)."""
+    return _seeded_unit_vector(size).copy()
 
 
 def balance(
@@ -172,6 +186,7 @@ class Hamiltonian:
         self._has_d = has_d
         self._m = m
         self._diagonals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._norm: float | None = None
         self._At: np.ndarray | None = None
 
     def _prepare_matvec(self) -> None:
@@ -210,10 +225,12 @@ class Hamiltonian:
 
     def norm_estimate(self) -> float:
         """An upper bound of ``||H||_2`` (Frobenius norms, cheap)."""
-        thin = np.linalg.norm(self.Px) + np.linalg.norm(self.Py)
-        return float(
-            np.linalg.norm(self.A) + (np.linalg.norm(self.Lt) + np.linalg.norm(self.Lb)) * thin
-        )
+        if self._norm is None:
+            thin = np.linalg.norm(self.Px) + np.linalg.norm(self.Py)
+            self._norm = float(
+                np.linalg.norm(self.A) + (np.linalg.norm(self.Lt) + np.linalg.norm(self.Lb)) * thin
+            )
+        return self._norm
 
     def matvec(self, w: np.ndarray) -> np.ndarray:
         """``H w`` for ``w`` (2n,)."""
@@ -246,20 +263,16 @@ class Hamiltonian:
         """Eigenvalues ``mu = lambda^2`` of ``H^2``, one copy of each, (n,): isotropic Arnoldi."""
         n = self.n
         Hk = np.zeros((n, n))
-        rng = np.random.default_rng(20011)
-        w = rng.standard_normal(2 * n)
+        w = _start_vector(2 * n)
         tiny = 1e3 * _EPS * self.norm_estimate() ** 2
         if n <= DENSE_SQUARE_MAX_STATES:
             H = self.dense()
-            self._arnoldi_cached(H @ H, w / math.sqrt(w @ w), Hk, rng, tiny)
+            self._arnoldi_cached(H @ H, w, Hk, tiny)
         else:
-            self._arnoldi_structured(w / math.sqrt(w @ w), Hk, rng, tiny)
+            self._arnoldi_structured(w, Hk, tiny)
         return hessenberg_eigvals(Hk)
 
-    def _arnoldi_cached(
-        self, W: np.ndarray, w: np.ndarray, Hk: np.ndarray, rng: np.random.Generator,
-        tiny: float,
-    ) -> None:
+    def _arnoldi_cached(self, W: np.ndarray, w: np.ndarray, Hk: np.ndarray, tiny: float) -> None:
         """Isotropic Arnoldi with an explicit ``W`` and the basis small enough to stay in cache:
         rows 2k and 2k + 1 of ``U`` hold ``v_k`` and ``J v_k = [y_k; -x_k]``."""
         n = self.n
@@ -272,15 +285,21 @@ class Hamiltonian:
             np.multiply(w2[::-1], sign, out=U4[k, 1])
             w = W @ w
             Uk = U[: 2 * k + 2]
-            # classical Gram-Schmidt against V and J V, twice ("twice is enough": Giraud, Langou
-            # & Rozloznik 2005, "The loss of orthogonality in the Gram-Schmidt orthogonalization
-            # process"); the rare breakdown is handled below
+            # classical Gram-Schmidt against V and J V, repeated when the first pass cancels
+            # more than 3/4 of the vector (the selective reorthogonalisation of Daniel, Gragg,
+            # Kaufman & Stewart 1976, "Reorthogonalization and stable algorithms for updating the
+            # Gram-Schmidt QR factorization"; the threshold 1/4 instead of their 1/sqrt(2) was
+            # checked against dense eigenvalues: tests/test_hinfnorm.py); the rare breakdown is
+            # handled below
+            before = math.sqrt(w @ w)
             c = Uk @ w
             w -= c @ Uk
-            c2 = Uk @ w
-            w -= c2 @ Uk
-            c += c2
             after = math.sqrt(w @ w)
+            if after < 0.25 * before:
+                c2 = Uk @ w
+                w -= c2 @ Uk
+                c += c2
+                after = math.sqrt(w @ w)
             Hk[: k + 1, k] = c[0::2]
             if k + 1 == n:
                 return
@@ -289,14 +308,12 @@ class Hamiltonian:
                 w /= after
             else:
                 # an invariant subspace: continue from a random vector of the complement
-                w = rng.standard_normal(2 * n)
+                w = np.random.default_rng((20011, k)).standard_normal(2 * n)
                 for _ in range(2):
                     w -= (Uk @ w) @ Uk
                 w /= math.sqrt(w @ w)
 
-    def _arnoldi_structured(
-        self, w: np.ndarray, Hk: np.ndarray, rng: np.random.Generator, tiny: float
-    ) -> None:
+    def _arnoldi_structured(self, w: np.ndarray, Hk: np.ndarray, tiny: float) -> None:
         """Isotropic Arnoldi with two structured products by ``H`` per step and the basis read
         twice per Gram-Schmidt pass (for large n, where memory traffic dominates)."""
         n = self.n
@@ -328,7 +345,7 @@ class Hamiltonian:
                 Hk[k + 1, k] = after
                 w /= after
             else:
-                w = self._complement_vector(Vk, rng)
+                w = self._complement_vector(Vk, np.random.default_rng((20011, k)))
 
 
     def _complement_vector(self, Vk: np.ndarray, rng: np.random.Generator) -> np.ndarray:
