@@ -1,27 +1,54 @@
 """Identify the beam: multisines on Act1 and Act2, a 14th-order PEM model, checked on a new record.
 
+What the 14 states hold, and why. The data determine what an order-14 model can hold. The
+multisine excites ``--band`` (3-600 Hz), where the beam has five bending modes (10, 52, 126, 271
+and 457 Hz on the shipped FEM beam): 10 states. The readings pass the sensor's front end, a
+first-order high-pass (0.41 Hz on the beam: 10 MOhm buffer and the 38.7 nF patch), which is known
+from the calibration; it is removed rather than identified: the actuator records are filtered by
+the same high-pass (its bilinear discretisation, from rest at the first sample, as the physical
+filter started), so the record relates high-passed patch volts to the readings, i.e. the
+structure alone (``y = G F u = G (F u)``; see ``IdData.prefilter``). The modes above the band are
+not excited near their resonances, yet they shape the response inside it: the next ones (735 and
+981 Hz) are too close for a constant feedthrough to stand for them (at 600 Hz the 735 Hz mode
+responds three times its static value). The remaining 4 states are this residual dynamics: two
+residual modes that start above the band (``pem(..., band_hz=...)``), whose frequencies and
+residues are fitted and whose damping is held (the data say nothing about a damping away from
+its resonance). They are not modes the data resolve: the modal table lists the in-band modes
+only, the residual states are reported and stored apart. Without them (order 10 + feedthrough)
+the residuals are far from white; a wider band instead (7 modes to 1100 Hz) leaves the 1287 Hz
+mode as an unmodelled tail. The sample rate stays 5 kHz (the control loop's), so the model is
+used at the loop's rate without resampling. Means are not removed: the sensor is AC-coupled
+and the multisine zero-mean, and subtracting a record's mean while the slow transients decay
+adds a step no model produces.
+
 1. Excitation: a random-phase multisine with minimised crest factor (labrig.ident.multisine) on
-   each actuator, independent phases per actuator, flat over ``--band`` (3-600 Hz), peak
-   ``--amplitude`` volts at the patch (20 V), checked against the calibration's ``limits_v`` before
-   anything is sent; ``--periods`` periods of ``--period`` seconds (6 x 1 s). A second record with
-   new phases (``--validation-periods``, 3) is the validation data. The first period of each
-   record is dropped (transient); means are removed.
+   each actuator, independent phases per actuator, flat over ``--band``, peak ``--amplitude``
+   volts at the patch (20 V), checked against the calibration's ``limits_v`` before anything is
+   sent; ``--periods`` periods of ``--period`` seconds (6 x 1 s). A second record with new
+   phases (``--validation-periods``, 4) is the validation data. Both records are prefiltered
+   (front end), then the first period of each is dropped (transient; x0 is estimated anyway).
 2. Identification: ``labrig.ident.pem`` of order ``--order`` (14) in innovations form, started
-   from the best subspace estimate (PO-MOESP at several decimations), refined by
-   Levenberg-Marquardt with the initial state estimated; ``--focus prediction`` (default) or
-   ``simulation`` (output error).
+   from the best subspace estimate (PO-MOESP at several decimations) reduced to its in-band modes
+   plus residual modes above the band, refined by Levenberg-Marquardt with the initial state
+   estimated; ``--focus prediction`` (default) or ``simulation`` (output error).
 3. Validation on the second record: fit % per output with x0 estimated (as MATLAB's compare),
    residual whiteness and input-independence tests at 99 %, and the model's frequency response
-   against the Welch estimate from both records (two input realisations make the 2 x 2
-   cross-spectral matrix regular). The modal table (frequency, damping) is printed next to the
-   simulated plant's modes (on hardware: of ``--reference``, a model file).
-4. Stored in the run file: both records (streams ``sensors``/``actuators`` and
-   ``validation_sensors``/``validation_actuators``), the model at ``/results/models/beam14`` (and
-   the subspace start at ``/results/models/beam14_subspace``), K, x0, the modal table, the
-   singular values, the loss history, the fits and test statistics. A calibration uses the model
-   with ``[plant] source = "file"``, ``model = "<run.h5>:/results/models/beam14"`` (or the file
-   written by ``--model-file``). The model maps patch volts to sensor readings, so it includes
-   the sensor's front end; as a simulator plant that high-pass (0.41 Hz on the beam) counts twice.
+   against the Welch estimate from both records. The modal table (frequency, damping) is printed
+   next to the simulated plant's modes (on hardware: of ``--reference``, a model file).
+4. Stored in the run file: both records as acquired (streams ``sensors``/``actuators`` and
+   ``validation_sensors``/``validation_actuators``), the model at ``/results/models/beam14``, the
+   subspace start at ``/results/models/beam14_subspace``, and ``beam14_readings``: beam14 in
+   series with the discrete front end (15 states, what the raw readings see); K, x0, the modal
+   table (in-band modes), the residual dynamics, the front-end prefilter's coefficients, the
+   singular values, the loss history, the fits and test statistics.
+
+The stored model ``beam14``: discrete at the rig's sample rate (5 kHz), inputs ``act1``, ``act2``
+(volts at the patches), output ``sensor`` (the open-circuit patch voltage in the reading's unit,
+V): the structure WITHOUT the sensor's front end (attribute ``front_end = "removed"``). It is
+therefore the right simulator plant: a calibration uses it with ``[plant] source = "file"``,
+``model = "<run.h5>:/results/models/beam14"`` (or the file written by ``--model-file``), and the
+rig adds the front end as for any plant. For control design the front end multiplies the loop
+by ``F`` (at 80 Hz: gain 0.99997, phase +0.29 degrees).
 
 Run: ``labrig run beam-identify [--rig beam] [--backend sim] [--out runs] [--order 14]
 [--focus prediction] [--model-file beam14.h5]``.
@@ -35,6 +62,7 @@ import sys
 import time
 from pathlib import Path
 
+import control
 import numpy as np
 
 from labrig.errors import LabrigError
@@ -42,16 +70,19 @@ from labrig.experiment import Experiment, add_run_arguments
 from labrig.ident import IdData, modal_table, multisine, pem
 from labrig.ident.validation import compare, frequency_check, residual_test
 from labrig.modelfile import load_statespace, save_statespace
-from labrig.rig import Rig
+from labrig.rig import Rig, sensor_front_end
 
 ACTUATORS = ("act1", "act2")
 SENSOR = "sensor"
 ORDER = 14
 PERIOD_S = 1.0          # 1 Hz frequency resolution
 PERIODS = 6             # estimation record; the first is dropped
-VALIDATION_PERIODS = 3  # validation record; the first is dropped
+VALIDATION_PERIODS = 4  # validation record; the first is dropped
 AMPLITUDE_V = 20.0      # peak patch voltage, well inside -50..+150 V
 BAND_HZ = (3.0, 600.0)  # covers the bending modes below 500 Hz (shared/PHYSICS.md)
+MODEL_MAPS = ("act1, act2 (V at the patches) -> sensor (open-circuit patch voltage, reading "
+              "units), sensor front end removed")
+READINGS_MAPS = "act1, act2 (V at the patches) -> sensor readings, sensor front end included"
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -95,6 +126,26 @@ def reference_modes(plant, band_hz: tuple[float, float]) -> np.ndarray:
     return f[(f >= band_hz[0]) & (f <= band_hz[1])]
 
 
+def front_end_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(numerator, denominator) in ``z^-1`` of the sensor's front end, normalised to its pass-band
+    gain (readings are divided by it), discretised by the bilinear map: the readings are samples
+    of the continuous front end driven by the held (ZOH) patch response, and the bilinear map
+    matches that high-pass to well below a part in 10^4 through the band, with no added delay.
+
+    Example:
+        >>> from labrig.calibration import FrontEnd, Sensor
+        >>> fe = FrontEnd("buffer", patch_capacitance_f=38.7e-9, input_impedance_ohm=1e7,
+        ...               gain_v_per_v=0.1)
+        >>> s = Sensor("s", "ai0", (-10.0, 10.0), fe)
+        >>> b, a = front_end_filter(s, 5000.0)
+        >>> [round(float(c), 6) for c in (*b, *a)]
+        [0.999743, -0.999743, 1.0, -0.999486]
+    """
+    fe = sensor_front_end(sensor) * (1.0 / sensor.volts_per_unit)
+    tf = control.ss2tf(control.c2d(fe, 1.0 / rate_hz, "tustin"))
+    return np.ravel(tf.num[0][0]), np.ravel(tf.den[0][0])
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
     seed = args.seed if args.seed is not None else secrets.randbits(31)
@@ -116,9 +167,10 @@ def main(argv: list[str] | None = None) -> int:
                              n_channels=len(ACTUATORS), n_periods=n_periods, seed=seeds[which],
                              limits_v=limits)
 
+        b_fe, a_fe = front_end_filter(rig.calibration.sensors[SENSOR], rate)
         x_est = excitation("estimation", args.periods)
         x_val = excitation("validation", args.validation_periods)
-        reference = load_statespace(args.reference) if args.reference else rig.measured_plant
+        reference = load_statespace(args.reference) if args.reference else rig.plant
         plant_source = rig.calibration.plant.source if rig.plant is not None else "hardware"
         params = {"order": args.order, "focus": args.focus, "period_s": args.period,
                   "periods": args.periods, "validation_periods": args.validation_periods,
@@ -135,11 +187,12 @@ def main(argv: list[str] | None = None) -> int:
                 u = np.stack([acq.actuator(a) for a in ACTUATORS], axis=1)
                 data = IdData(u, acq.sensor(SENSOR), 1.0 / rate, ACTUATORS, [SENSOR],
                               units={SENSOR: acq.sensor_units[acq.sensor_names.index(SENSOR)]})
-                records.append(data[period:].detrend())
+                records.append(data.prefilter(b_fe, a_fe, outputs=False)[period:])
             print(file=sys.stderr)
             est, val = records
-            run.event("identification", f"pem order {args.order}, focus {args.focus}")
-            res = pem(est, args.order, focus=args.focus)
+            run.event("identification", f"pem order {args.order}, focus {args.focus}, band "
+                      f"{args.band[0]:g}-{args.band[1]:g} Hz, sensor front end removed")
+            res = pem(est, args.order, focus=args.focus, band_hz=tuple(args.band))
             fit = compare(res, val)
             fit_start = compare(res.initial, val)
             rt = residual_test(res, val)
@@ -149,14 +202,30 @@ def main(argv: list[str] | None = None) -> int:
             frf_error = fc.relative_error(tuple(args.band), min_coherence=0.9)
 
             name = f"beam{args.order}"
+            contract = {"maps": MODEL_MAPS, "front_end": "removed",
+                        "band_hz": list(args.band),
+                        "residual_states": res.residual_states.tolist()}
             ref = run.save_model(name, res.sys, method="pem", focus=args.focus,
-                                 validation_fit_percent=float(fit.fit_percent[0]))
+                                 validation_fit_percent=float(fit.fit_percent[0]), **contract)
             run.save_model(f"{name}_subspace", res.initial.sys, method="subspace PO-MOESP",
-                           horizon=list(res.initial.horizon))
-            modes = res.modal_table()
+                           horizon=list(res.initial.horizon), **contract)
+            run.save_model(f"{name}_readings", with_front_end(res.sys, b_fe, a_fe),
+                           method="pem model in series with the sensor front end",
+                           maps=READINGS_MAPS, front_end="included")
+            modes, residual = res.modal_table(), res.residual_modes()
             run.save_array("modal_table", np.array([[m.frequency_hz, m.damping_ratio]
                                                     for m in modes]),
-                           columns=["frequency_hz", "damping_ratio"])
+                           columns=["frequency_hz", "damping_ratio"],
+                           note=f"modes inside the excited band {args.band[0]:g}-"
+                                f"{args.band[1]:g} Hz")
+            run.save_array("residual_dynamics", np.array([[m.frequency_hz, m.damping_ratio]
+                                                          for m in residual]).reshape(-1, 2),
+                           columns=["frequency_hz", "damping_ratio"],
+                           note="poles of the residual states: the in-band effect of the modes "
+                                "above the band, not identified modes (damping held)")
+            run.save_array("front_end_numerator", b_fe, note="prefilter of the actuator records "
+                           "(z^-1 coefficients): the sensor front end, bilinear, unit gain")
+            run.save_array("front_end_denominator", a_fe)
             run.save_array("innovations_gain", res.K, unit="state per V")
             run.save_array("initial_state", res.x0)
             run.save_array("singular_values", res.initial.singular_values)
@@ -175,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
             run.headline("validation_fit_percent", float(fit.fit_percent[0]), "%")
             if args.model_file:
                 save_statespace(args.model_file, res.sys, method="pem", focus=args.focus,
-                                source_run=str(run.path))
+                                source_run=str(run.path), **contract)
             elapsed = time.monotonic() - started
             run.metric("wall_time_s", elapsed, "s")
 
@@ -202,11 +271,25 @@ def main(argv: list[str] | None = None) -> int:
             if abs(err) < 5.0:  # farther away it is another mode (or one outside the band)
                 row += f"  {expected[j]:12.3f}  {err:8.3f}"
         print(row)
-    print(f"  model: {ref}")
+    if residual:
+        print(f"  residual dynamics of the modes above {args.band[1]:g} Hz (states "
+              f"{', '.join(str(i) for i in res.residual_states)}; not identified modes): poles at "
+              f"{', '.join(f'{m.frequency_hz:.0f}' for m in residual)} Hz")
+    print(f"  model: {ref} ({MODEL_MAPS})")
     if args.model_file:
         print(f"  model file: {Path(args.model_file).resolve()}")
     print(f"  calibration: [plant] source = \"file\", model = \"{ref}\"")
     return 0
+
+
+def with_front_end(sys: control.StateSpace, numerator: np.ndarray,
+                   denominator: np.ndarray) -> control.StateSpace:
+    """``sys`` (one output) followed by the discrete front end ``numerator / denominator``; names
+    kept. Example: ``with_front_end(model, *front_end_filter(sensor, 5000.0))``."""
+    fe = control.ss(control.tf(numerator, denominator, sys.dt))
+    out = control.series(sys, fe)
+    return control.ss(out.A, out.B, out.C, out.D, sys.dt, inputs=list(sys.input_labels),
+                      outputs=list(sys.output_labels))
 
 
 def _progress(done: int, total: int) -> None:

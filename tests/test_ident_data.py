@@ -1,5 +1,6 @@
-"""IdData: construction checks, detrend, decimation, split, and reading run files."""
+"""IdData: construction checks, detrend, decimation, prefilters, split, and reading run files."""
 
+import control
 import h5py
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 from scipy import signal
 
 from labrig.ident import IdData
+from labrig.ident.validation import compare
 from labrig.store import RunWriter, open_run
 
 
@@ -104,3 +106,22 @@ def test_from_run_reads_a_plain_hdf5_file(tmp_path):
         assert d.output_names == ("s1", "s2") and d.units["s2"] == "mV" and d.dt == 0.01
         with pytest.raises(ValueError, match="no dataset /streams/other/data"):
             IdData.from_run(f, output_stream="other")
+
+
+def test_prefilter_moves_a_known_output_filter_onto_the_inputs():
+    # y = G F u with a known first-order high-pass F after the plant G: the inputs filtered by F
+    # relate to y through G alone (python-control simulates the reference)
+    dt = 1e-3
+    G = control.ss([[0.95, 0.2], [-0.2, 0.95]], [[1.0, 0.5], [0.0, 1.0]], [[1.0, 0.3]],
+                   [[0.1, 0.0]], dt)
+    F = control.tf([0.99, -0.99], [1.0, -0.98], dt)
+    u = np.random.default_rng(4).normal(size=(3000, 2))
+    y = control.forced_response(control.series(G, control.ss(F)), U=u.T).outputs.reshape(-1)
+    data = IdData(u, y, dt).prefilter([0.99, -0.99], [1.0, -0.98], outputs=False)
+    assert compare(G, data, x0="zero").fit_percent[0] > 100 - 1e-9
+    both = IdData(u, y, dt).prefilter([0.99, -0.99], [1.0, -0.98])
+    np.testing.assert_allclose(both.y[:, 0], signal.lfilter([0.99, -0.99], [1.0, -0.98], y))
+    with pytest.raises(ValueError, match="unit circle"):
+        IdData(u, y, dt).prefilter([1.0], [1.0, -1.0])
+    with pytest.raises(ValueError, match="denominator"):
+        IdData(u, y, dt).prefilter([1.0], [0.0, 1.0])

@@ -1,14 +1,18 @@
-"""beam-identify end to end on the simulated beam rig, at reduced length: both records, the
-identified model and its validation read back from the run file and the model file."""
+"""beam-identify end to end on the simulated FEM beam rig, at reduced length (2 + 2 periods of
+1 s instead of 5 + 3), the same method: the issue's targets (validation fit >= 95 %, in-band modes
+within 0.5 % of the physics model's, whiteness and input-independence tests passed at 99 % on the
+validation record, PEM not worse than its subspace start) at order 14, and the records, the model
+and its validation read back from the run file and the model file."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.commands.run import run_experiment
 from labrig.ident import IdData, modal_table
-from labrig.ident.validation import compare
+from labrig.ident.validation import compare, residual_test
 from labrig.modelfile import load_statespace
 from labrig.rig import Rig
 from labrig.store import iter_run_files, open_run
@@ -19,14 +23,13 @@ BAND_HZ = (3.0, 600.0)
 def test_beam_identify_short_run(tmp_path, capsys):
     model_file = tmp_path / "beam14.h5"
     argv = ["--out", str(tmp_path / "runs"), "--live", "off", "--backend", "sim", "--seed", "3",
-            "--period", "0.4", "--periods", "3", "--validation-periods", "2",
-            "--model-file", str(model_file)]
+            "--periods", "3", "--validation-periods", "3", "--model-file", str(model_file)]
     assert run_experiment("beam-identify", argv) == 0
     out = capsys.readouterr().out
     assert "validation fit" in out and "calibration: [plant] source = \"file\"" in out
     (path,) = list(iter_run_files(tmp_path / "runs"))
     with Rig.open("beam", backend="sim") as rig:
-        reference = rig.measured_plant
+        reference = rig.plant  # the FEM structure, without the sensor front end
     with open_run(path) as run:
         assert run.status == "completed" and run.experiment == "beam-identify"
         assert run.metadata["seeds"] == {"estimation": 3, "validation": 4}
@@ -34,12 +37,12 @@ def test_beam_identify_short_run(tmp_path, capsys):
         names = {"sensors", "actuators", "validation_sensors", "validation_actuators"}
         assert names <= set(streams)
         assert streams["actuators"].channels == ["act1", "act2"]
-        assert streams["sensors"].n_samples == 3 * 2000
-        assert streams["validation_sensors"].n_samples == 2 * 2000
+        assert streams["sensors"].n_samples == 3 * 5000
+        assert streams["validation_sensors"].n_samples == 3 * 5000
         # the two records are different multisine realisations within the patch limits
         u_est, u_val = streams["actuators"].data, streams["validation_actuators"].data
         assert np.max(np.abs(u_est)) <= 20.0 + 1e-9
-        assert abs(np.corrcoef(u_est[:2000, 0], u_val[:2000, 0])[0, 1]) < 0.2
+        assert abs(np.corrcoef(u_est[:5000, 0], u_val[:5000, 0])[0, 1]) < 0.2
         res = run.results
         model = res.models["beam14"]
         assert model.nstates == 14 and model.dt == 1 / 5000.0
@@ -52,16 +55,34 @@ def test_beam_identify_short_run(tmp_path, capsys):
         assert "beam14_subspace" in res.models
         assert res.arrays["innovations_gain"].shape == (14, 1)
         assert res.array_attrs["modal_table"]["columns"] == ["frequency_hz", "damping_ratio"]
-        # the validation fit is reproduced from the stored streams and model
-        val = IdData.from_run(run, "validation_actuators", "validation_sensors")[2000:].detrend()
+        assert res.models["beam14_readings"].nstates == 15
+        # the validation fit and residual tests are reproduced from the stored streams, the
+        # stored front-end prefilter and the model: the record relates high-passed patch volts
+        # to the readings, the model is the structure without the front end
+        b, a = res.arrays["front_end_numerator"], res.arrays["front_end_denominator"]
+        val = IdData.from_run(run, "validation_actuators", "validation_sensors")
+        val = val.prefilter(b, a, outputs=False)[5000:]
         assert compare(model, val).fit_percent[0] == np.float64(fit)
+        K = res.arrays["innovations_gain"]
+        rt = residual_test(model, val, K=K)
+        assert rt.passed, (rt.whiteness_statistic, rt.independence_statistic)
+        assert res.metrics["residual_tests_passed"].value == 1
+        assert res.metrics["whiteness_statistic"].value == pytest.approx(
+            rt.whiteness_statistic[0], rel=1e-9)
+        # the raw readings against the model with the front end: the same fit
+        raw = IdData.from_run(run, "validation_actuators", "validation_sensors")[5000:]
+        assert compare(res.models["beam14_readings"], raw).fit_percent[0] >= 95.0
+        # the modal table holds the in-band modes only; the residual states are stored apart
+        table = res.arrays["modal_table"]
+        assert np.all((table[:, 0] >= BAND_HZ[0]) & (table[:, 0] <= BAND_HZ[1]))
+        assert res.arrays["residual_dynamics"].shape == (2, 2)
+        assert np.all(res.arrays["residual_dynamics"][:, 0] > BAND_HZ[1])
     # identified modes in the excited band sit within 0.5 % of the simulated plant's
     truth = [m.frequency_hz for m in modal_table(reference) if m.damping_ratio < 1]
-    found = np.array([m.frequency_hz for m in modal_table(model) if m.damping_ratio < 0.5])
-    in_band = [f for f in truth if BAND_HZ[0] * 2 <= f <= BAND_HZ[1]]
-    assert in_band
-    for f in in_band:
-        assert np.min(np.abs(found / f - 1)) < 0.005, (f, found)
+    in_band = [f for f in truth if BAND_HZ[0] <= f <= BAND_HZ[1]]
+    assert len(in_band) == len(table) == 5
+    for f, found in zip(in_band, table[:, 0], strict=True):
+        assert abs(found / f - 1) < 0.005, (f, found)
     # the model file and the run-file reference hold the same model
     ref = f"{path}:/results/models/beam14"
     for source in (model_file, ref):

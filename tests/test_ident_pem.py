@@ -140,3 +140,57 @@ def test_an_unstable_initial_predictor_gain_is_shrunk_until_the_predictor_is_sta
     assert np.max(np.abs(np.linalg.eigvals(A - 2 * scale * K @ C))) >= 1
     good = np.array([[0.2], [0.1]])
     np.testing.assert_array_equal(pem_module._stable_predictor_gain(A, C, good), good)
+
+
+def _banded_record(seed: int, n: int):
+    """Three modes inside 5-200 Hz and two above it (260, 400 Hz), sampled at 2 kHz; the
+    multisine excites 5-200 Hz only; 1 % white output noise."""
+    from labrig.ident import multisine
+
+    f_hz = np.array([20.0, 60.0, 150.0, 260.0, 400.0])
+    w = 2 * np.pi * f_hz
+    csys = modal_statespace(f_hz, 0.01, (np.array([[1.0, 0.6, -0.8, 1.0, 0.9]]).T * w[:, None]),
+                            0.05 * w[None, :], inputs=["act1"], outputs=["sensor"])
+    sys = control.c2d(csys, 1 / 2000.0)
+    x = multisine(2000, 2000.0, (5.0, 200.0), amplitude_v=1.0, seed=seed,
+                  n_periods=int(np.ceil(n / 2000)))
+    u = x.values[:n]
+    y = control.forced_response(sys, U=u.T).outputs.reshape(n, 1)
+    y = y + 0.01 * y.std() * np.random.default_rng(seed + 50).normal(size=y.shape)
+    return sys, IdData(u, y, 1 / 2000.0, ["act1"], ["sensor"])
+
+
+def test_band_keeps_the_in_band_modes_and_holds_the_residual_modes_apart():
+    sys, est = _banded_record(1, 8000)
+    _, val = _banded_record(2, 6000)
+    res = pem(est, 10, focus="prediction", band_hz=(5.0, 200.0))
+    modes = res.modal_table()
+    assert [round(m.frequency_hz) for m in modes] == [20, 60, 150]
+    for m, f in zip(modes, (20.0, 60.0, 150.0), strict=True):
+        assert abs(m.frequency_hz / f - 1) < 0.005
+    residual = res.residual_modes()
+    assert len(residual) == 2 and res.residual_states.size == 4
+    assert all(m.frequency_hz > 200.0 for m in residual)
+    # the residual modes' damping stays at its start: the data have no resonance to fix it
+    start = [m.damping_ratio for m in modal_table(res.initial.sys) if m.frequency_hz > 200.0]
+    np.testing.assert_allclose([m.damping_ratio for m in residual], start, rtol=1e-6)
+    fit = compare(res, val).fit_percent[0]
+    assert fit >= compare(sys, val).fit_percent[0] - 0.05
+    assert residual_test(res, val).passed
+    # the in-band modes alone (order 6) cannot explain the band: the tails of the modes above it
+    six = pem(est, 6, focus="simulation", band_hz=(5.0, 200.0))
+    assert not residual_test(six, val).passed
+    with pytest.raises(ValueError, match="band_hz"):
+        pem(est, 10, band_hz=(5.0, 1500.0))
+
+
+def test_white_output_noise_keeps_the_output_error_predictor():
+    # y = G u + white noise: the optimal predictor has K = 0, and a K fitted to the estimation
+    # record's noise does not lower Akaike's final prediction error
+    sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(4000, 1))
+    y = control.forced_response(sys, U=u.T).outputs + 0.05 * rng.normal(size=4000)
+    res = pem(IdData(u, y, 1.0), 2, focus="prediction")
+    assert res.focus == "prediction" and np.all(res.K == 0)
+    assert pem_module._fpe(1.0, 10, 1000) == pytest.approx(1.01 / 0.99)

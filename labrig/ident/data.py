@@ -190,6 +190,35 @@ class IdData:
         y = signal.decimate(self.y, factor, ftype=ftype, axis=0, zero_phase=True)
         return self._replace(u, y, self.dt * factor)
 
+    def prefilter(self, numerator: ArrayLike, denominator: ArrayLike, *,
+                  inputs: bool = True, outputs: bool = True) -> IdData:
+        """Channels filtered by the discrete transfer function ``numerator / denominator``
+        (coefficients of ``z^-1``, as ``scipy.signal.lfilter``), from rest at the first sample.
+
+        Filtering inputs and outputs with the same filter leaves the input-output relation
+        unchanged (a prefilter that shapes the criterion). Filtering only the inputs with a known
+        dynamic ``F`` in series with the outputs (a sensor front end) turns ``y = G F u`` into
+        ``y = G (F u)``: the record then relates ``F u`` to ``y``, and ``G`` is identified without
+        ``F``. Start from the beginning of the record (before dropping transients), so that the
+        filter's own transient matches the one the physical filter had.
+
+        Example:
+            >>> d = IdData(np.ones(3), np.ones(3), 1.0).prefilter([1.0, -1.0], [1.0], outputs=False)
+            >>> d.u[:, 0].tolist(), d.y[:, 0].tolist()
+            ([1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+        """
+        b = np.atleast_1d(np.asarray(numerator, dtype=float))
+        a = np.atleast_1d(np.asarray(denominator, dtype=float))
+        if b.ndim != 1 or a.ndim != 1 or a.size == 0 or a[0] == 0:
+            raise ValueError(f"numerator and denominator must be 1-D coefficient arrays with "
+                             f"denominator[0] != 0, got {b.tolist()} and {a.tolist()}")
+        if a.size > 1 and np.any(np.abs(np.roots(a)) >= 1.0):
+            raise ValueError(f"denominator {a.tolist()} has roots on or outside the unit circle: "
+                             f"the prefilter must be stable")
+        u = signal.lfilter(b, a, self.u, axis=0) if inputs else self.u
+        y = signal.lfilter(b, a, self.y, axis=0) if outputs else self.y
+        return self._replace(u, y)
+
     def split(self, fraction: float = 0.5) -> tuple[IdData, IdData]:
         """(estimation, validation): the first ``fraction`` of the samples and the rest.
 

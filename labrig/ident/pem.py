@@ -23,11 +23,12 @@ the predictor ``A - K C`` unstable are rejected.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import control
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize
 
 from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
@@ -46,6 +47,8 @@ __all__ = ["PemResult", "initial_estimate", "pem"]
 # Modal parameters are logarithms; above this (|z| < exp(-40), angle 40 rad) a pole is pinned:
 # it is a pure delay for any practical purpose, and exp() must not overflow.
 _MAX_LOG = np.log(40.0)
+# Samples used to place the residual modes of a band start (linear least squares per candidate).
+_PLACEMENT_SAMPLES = 10_000
 
 
 @dataclass
@@ -65,6 +68,9 @@ class PemResult:
         status: message of the least-squares solver.
         n_iterations: Jacobian evaluations (accepted iterates).
         noise_covariance: (ny, ny) covariance of the prediction errors on the estimation data.
+        band_hz: (low, high) band of the data's excitation given to :func:`pem`, or ``None``.
+        residual_states: indices of the states that carry the residual dynamics of modes outside
+            ``band_hz`` (empty without a band); see :func:`initial_estimate`.
     """
 
     sys: control.StateSpace
@@ -76,14 +82,33 @@ class PemResult:
     status: str
     n_iterations: int
     noise_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    band_hz: tuple[float, float] | None = None
+    residual_states: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     def continuous(self) -> control.StateSpace:
         """Continuous-time equivalent of ``sys`` (zero-order hold), see :func:`d2c`."""
         return d2c(self.sys)
 
     def modal_table(self) -> list[Mode]:
-        """Modes of ``sys``: frequency in Hz and damping ratio, by ascending frequency."""
-        return modal_table(self.sys)
+        """Modes the data support: frequency in Hz and damping ratio, by ascending frequency.
+
+        Without a band, all modes of ``sys``; with ``band_hz``, those of every state except the
+        ``residual_states`` (which stand for the modes above the band, see
+        :meth:`residual_modes`)."""
+        keep = np.setdiff1d(np.arange(self.sys.nstates), self.residual_states)
+        return _block_modes(self.sys, keep)
+
+    def residual_modes(self) -> list[Mode]:
+        """Poles of the ``residual_states``: not modes the data resolve, but the in-band effect of
+        the modes outside ``band_hz`` (empty without a band)."""
+        return _block_modes(self.sys, self.residual_states)
+
+
+def _block_modes(sys: control.StateSpace, states: np.ndarray) -> list[Mode]:
+    """Modal table of the sub-matrix ``A[states][:, states]`` (a union of diagonal blocks)."""
+    A = np.asarray(sys.A)[np.ix_(states, states)]
+    sub = control.ss(A, np.zeros((A.shape[0], 1)), np.zeros((1, A.shape[0])), 0, sys.dt)
+    return modal_table(sub)
 
 
 @dataclass
@@ -342,9 +367,21 @@ def initial_estimate(
     estimate_x0: bool = True,
     decimations: tuple[int, ...] = (1, 2, 4, 8),
     ranking_samples: int = 20_000,
+    band_hz: tuple[float, float] | None = None,
 ) -> SubspaceResult:
     """The subspace estimate (:func:`n4sid`) with the smallest simulation error on ``data`` among
     the ``decimations`` tried (those leaving enough samples for the horizon).
+
+    With ``band_hz`` (the band the inputs excite), only the dynamics the data resolve are kept
+    from it: the lightly damped pairs (damping ratio below 0.2) inside the band and the real poles
+    below it (slow dynamics such as a sensor's high-pass). The remaining states start as residual
+    modes above the band: pairs with the median damping of the kept pairs, at frequencies on a
+    grid from 1.05 to 6 times the band's upper edge (below 0.9 of the Nyquist frequency) chosen
+    by coordinate search on the simulation error (first 10,000 samples, B, D and x0 by linear
+    least squares for each candidate), and one real pole if the count is odd. A mode above the
+    band still shapes the response in the band (the residual mode of Preumont 2011, "Vibration
+    Control of Active Structures"), which a constant feedthrough captures only for modes far
+    above it; whatever a subspace estimate put there (real poles, noise) is a worse start.
 
     Trying several decimations guards against the loss of slow modes at high sample rates (see
     :func:`n4sid`); the candidates are ranked at the full rate by their simulation error on the
@@ -383,7 +420,96 @@ def initial_estimate(
         raise ValueError("no subspace estimate could be made: " + "; ".join(errors))
     best = n4sid(data, nx, horizon=horizon, weighting=weighting, feedthrough=feedthrough,
                  estimate_x0=estimate_x0, decimation=best_q or 1, innovations=False)
+    if band_hz is not None:
+        best = _band_start(best, data, _check_band(band_hz, data), feedthrough, estimate_x0)
     return add_innovations_gain(best, data)
+
+
+def _check_band(band_hz, data: IdData) -> tuple[float, float]:
+    try:
+        low, high = (float(b) for b in band_hz)
+    except (TypeError, ValueError):
+        raise ValueError(f"band_hz must be (low, high) in Hz, got {band_hz!r}") from None
+    if not 0 <= low < high < data.sample_rate_hz / 2:
+        raise ValueError(f"band_hz must satisfy 0 <= low < high < the Nyquist frequency "
+                         f"{data.sample_rate_hz / 2:g} Hz, got {band_hz!r}")
+    return low, high
+
+
+def _continuous_pole(block: np.ndarray, dt: float) -> complex:
+    lam = np.linalg.eigvals(block)
+    return complex(np.log(complex(lam[np.argmax(lam.imag)])) / dt)
+
+
+def _residual_pair(f_hz: float, zeta: float, dt: float) -> np.ndarray:
+    """2 x 2 modal block of a discrete pair at ``f_hz`` with damping ratio ``zeta``."""
+    w = 2 * np.pi * f_hz
+    return _pair_block(np.exp(complex(-zeta * w, w * np.sqrt(1 - zeta**2)) * dt))
+
+
+def _band_start(est: SubspaceResult, data: IdData, band_hz: tuple[float, float],
+                feedthrough: bool, estimate_x0: bool) -> SubspaceResult:
+    """``est`` with its dynamics outside ``band_hz`` replaced by residual modes above the band."""
+    dt, nx, ny = data.dt, est.nx, data.n_outputs
+    A = np.asarray(est.sys.A)
+    T, blocks, _, _ = _to_modal(A)
+    Am, Cm = np.linalg.solve(T, A @ T), np.asarray(est.sys.C) @ T
+    kept, zetas = [], []
+    for start, size in blocks:
+        sl = slice(start, start + size)
+        p = _continuous_pole(Am[sl, sl], dt)
+        f_hz, zeta = abs(p) / (2 * np.pi), -p.real / max(abs(p), 1e-300)
+        if size == 2 and band_hz[0] <= f_hz <= band_hz[1] and zeta < 0.2:
+            kept.append((zeta, sl))
+            zetas.append(zeta)
+        elif size == 1 and f_hz < band_hz[0]:
+            kept.append((-1.0, sl))
+    kept.sort(key=lambda item: item[0])
+    a_blocks, c_blocks, used = [], [], 0
+    for _, sl in kept:
+        size = sl.stop - sl.start
+        if used + size <= nx:
+            a_blocks.append(Am[sl, sl])
+            c_blocks.append(Cm[:, sl])
+            used += size
+    zeta = float(np.median(zetas)) if zetas else 0.01
+    n_pairs, n_real = (nx - used) // 2, (nx - used) % 2
+    su, sy = _scales(data.u), _scales(data.y)
+    part = data[: min(data.n_samples, _PLACEMENT_SAMPLES)]
+    u, y = part.u / su, part.y / sy
+    kept_c = [c / sy[:, None] for c in c_blocks]
+    pair_c = np.column_stack([np.ones(ny), np.zeros(ny)]) / sy[:, None]
+    grid = band_hz[1] * np.geomspace(1.05, 6.0, 16)
+    grid = grid[grid < 0.9 * 0.5 / dt]
+    if n_pairs and not grid.size:
+        n_pairs, n_real = 0, nx - used
+    real = [np.array([[np.exp(-2 * np.pi * 1.25 * band_hz[1] * dt)]])] * n_real
+
+    def cost(freqs):
+        blocks_a = a_blocks + [_residual_pair(f, zeta, dt) for f in freqs] + real
+        c = np.hstack(kept_c + [pair_c] * len(freqs) + [np.ones((ny, 1)) / sy[:, None]] * n_real)
+        A_try = linalg.block_diag(*blocks_a)
+        B, D, x0 = regress_bdx0(A_try, c, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
+        return float(np.sum((y - simulate(A_try, B, c, D, u, x0)) ** 2))
+
+    # residual frequencies by coordinate search on the grid (B, D, x0 by linear least squares for
+    # each candidate): a residual pair stands for the tails of several modes, and where it
+    # should sit is not where a guess puts it; two sweeps
+    freqs = list(grid[np.linspace(0, grid.size - 1, n_pairs + 2)[1:-1].astype(int)]) \
+        if n_pairs else []
+    for _sweep in range(2):
+        for k in range(n_pairs):
+            trials = [freqs[:k] + [f] + freqs[k + 1:] for f in grid]
+            freqs = min(trials, key=cost)
+    a_blocks += [_residual_pair(f, zeta, dt) for f in freqs] + real
+    c_blocks += [pair_c * sy[:, None]] * len(freqs) + [np.ones((ny, 1))] * n_real
+    A_new = linalg.block_diag(*a_blocks)
+    C_scaled = np.hstack(c_blocks) / sy[:, None]
+    B, D, x0 = regress_bdx0(A_new, C_scaled, data.u / su, data.y / sy,
+                            feedthrough=feedthrough, estimate_x0=estimate_x0)
+    sys = control.ss(A_new, B / su[None, :], C_scaled * sy[:, None], D * sy[:, None] / su[None, :],
+                     dt, inputs=list(data.input_names), outputs=list(data.output_names))
+    return dataclasses.replace(est, sys=sys, K=np.zeros((nx, ny)), x0=x0)
 
 
 def pem(
@@ -399,6 +525,7 @@ def pem(
     method: str = "auto",
     max_evaluations: int = 200,
     tolerance: float = 1e-6,
+    band_hz: tuple[float, float] | None = None,
 ) -> PemResult:
     """Prediction error estimate of ``x+ = A x + B u + K e, y = C x + D u + e`` of order ``nx``.
 
@@ -406,7 +533,8 @@ def pem(
     modal form, and refines all parameters with ``scipy.optimize.least_squares`` (see the module
     docstring for the parameterisation, which keeps every pole inside the unit circle). With
     ``focus="prediction"`` the output-error model is refined first, then all parameters and K
-    under the prediction-error criterion.
+    under the prediction-error criterion; K stays zero (the output-error model is the
+    prediction-error optimum) when it does not lower Akaike's final prediction error.
 
     Args:
         data: estimation record (detrend it first if it has offsets).
@@ -425,6 +553,13 @@ def pem(
         tolerance: relative tolerance on the cost, the step and the gradient (``ftol``,
             ``xtol``, ``gtol``); 1e-6 stops when an iteration improves the loss by less than
             a millionth.
+        band_hz: (low, high) band the inputs excite. The start keeps the subspace estimate's
+            dynamics in the band and places residual modes above it (:func:`initial_estimate`);
+            the states whose start lies above the band are the result's ``residual_states``:
+            their frequencies and residues are estimated (the band sees their tails), their
+            damping ratio is held at its start, since data without excitation near a resonance
+            carry no information about its damping. A pair that ends outside the band joins
+            them. The modal table lists the other modes.
 
     Returns:
         A :class:`PemResult`.
@@ -445,9 +580,10 @@ def pem(
         raise ValueError(f"focus must be 'prediction' or 'simulation', got {focus!r}")
     if method not in ("auto", "lm", "trf", "trf-lsmr"):
         raise ValueError(f"method must be 'auto', 'lm', 'trf' or 'trf-lsmr', got {method!r}")
+    band = None if band_hz is None else _check_band(band_hz, data)
     if init is None:
         init = initial_estimate(data, int(nx), horizon=horizon, weighting=weighting,
-                                feedthrough=feedthrough, estimate_x0=estimate_x0)
+                                feedthrough=feedthrough, estimate_x0=estimate_x0, band_hz=band)
     elif not isinstance(init, SubspaceResult):
         raise TypeError(f"init must be a SubspaceResult, got {type(init).__name__}")
     if init.nx != nx:
@@ -460,6 +596,7 @@ def pem(
     ny, nu = data.n_outputs, data.n_inputs
 
     T, blocks, signs, modal0 = _to_modal(np.asarray(init.sys.A))
+    residual, tied = _residual_blocks(modal0, blocks, signs, band, data.dt)
     C0 = (np.asarray(init.sys.C) / sy[:, None]) @ T
     st0 = _Structure(blocks, signs, [0] * len(blocks), nx, nu, ny, feedthrough, False,
                      estimate_x0)
@@ -467,7 +604,8 @@ def pem(
     B0, D0, x00 = regress_bdx0(Am, C0, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
     C0, B0, _, x00, gauge = _gauge_fix(C0, B0, np.zeros((nx, ny)), x00, blocks)
     st_oe = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, False, estimate_x0)
-    options = dict(method=method, tolerance=tolerance, max_evaluations=int(max_evaluations))
+    options = dict(method=method, tolerance=tolerance, max_evaluations=int(max_evaluations),
+                   tied=tied)
     theta0 = _pack(st_oe, modal0, B0, C0, D0, None, x00)
     theta, prob, sol = _minimise(u, y, st_oe, theta0, **options)
     if focus == "prediction":
@@ -479,7 +617,18 @@ def pem(
             A, C, _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0]))
         st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0)
         theta_pe = _pack(st, theta[:st.n_modal], B, C, D, K0, x0)
+        oe = (theta, prob, sol)
         theta, prob, sol = _minimise(u, y, st, theta_pe, **options)
+        # K is kept only if it lowers Akaike's final prediction error (Ljung 1999, sec. 16.4):
+        # with white output noise the output-error predictor is already the optimal one, and a K
+        # fitted to the estimation record's noise would predict new data worse
+        n_free = theta0.size - len(tied)
+        if _fpe(oe[1].cost(oe[0]), n_free, y.size) <= _fpe(prob.cost(theta), n_free + nx * ny,
+                                                           y.size):
+            _, _, B, C, D, _, x0 = _unpack(oe[0], st_oe)
+            theta = _pack(st, oe[0][:st.n_modal], B, C, D, np.zeros((nx, ny)), x0)
+            prob, sol = _Problem(u, y, st), oe[2]
+            prob.history = oe[1].history
     else:
         st = st_oe
     A, _, B, C, D, K, x0 = _unpack(theta, st)
@@ -488,8 +637,42 @@ def pem(
                      inputs=list(data.input_names), outputs=list(data.output_names))
     e_units = e * sy[None, :]
     cov = e_units.T @ e_units / e_units.shape[0]
+    if band is not None:  # a pair that left the band is not supported by the data either
+        final, _ = _residual_blocks(theta[:st.n_modal], blocks, signs, band, data.dt)
+        residual = [a or b for a, b in zip(residual, final, strict=True)]
+    states = [i for (start, size), r in zip(blocks, residual, strict=True) if r
+              for i in range(start, start + size)]
     return PemResult(sys, K / sy[None, :], x0, prob.history, init, focus, str(sol.message),
-                     int(sol.njev or 0), cov)
+                     int(sol.njev or 0), cov, band, np.array(states, dtype=int))
+
+
+def _residual_blocks(modal0: np.ndarray, blocks, signs, band, dt: float):
+    """(per block: lies outside the band; {decay parameter: frequency parameter} of the residual
+    pairs): a residual pair's decay follows its frequency, so that its damping ratio is held."""
+    tied = {}
+    residual = [False] * len(blocks)
+    if band is None:
+        return residual, tied
+    pos = 0
+    for b, ((_start, size), sign) in enumerate(zip(blocks, signs, strict=True)):
+        if size == 2:
+            omega = np.exp(modal0[pos]) / dt
+            decay = np.exp(modal0[pos + 1]) / dt
+            f_hz = np.hypot(omega, decay) / (2 * np.pi)
+        else:  # a negative real pole sits at the Nyquist frequency
+            f_hz = np.exp(modal0[pos]) / dt / (2 * np.pi) if sign > 0 else 0.5 / dt
+        if f_hz > band[1] or (size == 2 and f_hz < band[0]):
+            residual[b] = True
+            if size == 2:
+                tied[pos + 1] = pos
+        pos += size
+    return residual, tied
+
+
+def _fpe(cost: float, n_parameters: int, n_residuals: int) -> float:
+    """Akaike's final prediction error ``V (1 + d / N) / (1 - d / N)`` of a loss ``V``."""
+    ratio = n_parameters / n_residuals
+    return cost * (1 + ratio) / (1 - ratio) if ratio < 1 else np.inf
 
 
 def _stable_predictor_gain(A: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -510,17 +693,40 @@ def _pack(st: _Structure, modal, B, C, D, K, x0) -> np.ndarray:
     ])
 
 
-def _minimise(u, y, st: _Structure, theta0, *, method, tolerance, max_evaluations):
-    """Run least_squares; returns (best parameters, problem with its history, solver result)."""
+def _minimise(u, y, st: _Structure, theta0, *, method, tolerance, max_evaluations,
+              tied):
+    """Run least_squares; ``tied`` maps parameters to the one they follow (``theta[d] =
+    theta[s] + const``, the constant taken from ``theta0``). Returns (best parameters, problem
+    with its history, solver result)."""
     prob = _Problem(u, y, st)
+    free = np.ones(theta0.size, dtype=bool)
+    dep = np.array(list(tied), dtype=int)
+    src = np.array([tied[d] for d in dep], dtype=int)
+    offset = theta0[dep] - theta0[src]
+    free[dep] = False
+
+    def full(t):
+        theta = theta0.copy()
+        theta[free] = t
+        theta[dep] = theta[src] + offset
+        return theta
+
+    def jacobian(t):
+        J = prob.jacobian(full(t))
+        if not dep.size:
+            return J
+        J[:, src] += J[:, dep]
+        return J[:, free]
+
     if method == "auto":
-        method = "lm" if y.size * theta0.size < 2_000_000 else "trf-lsmr"
+        method = "lm" if y.size * int(free.sum()) < 2_000_000 else "trf-lsmr"
     extra = {"tr_solver": "lsmr"} if method == "trf-lsmr" else {}
     sol = optimize.least_squares(
-        prob.residuals, theta0, jac=prob.jacobian, method=method.split("-")[0], x_scale="jac",
+        lambda t: prob.residuals(full(t)), theta0[free], jac=jacobian,
+        method=method.split("-")[0], x_scale="jac",
         ftol=tolerance, xtol=tolerance, gtol=tolerance, max_nfev=max_evaluations, **extra,
     )
-    theta = sol.x if prob.cost(sol.x) <= prob.cost(theta0) else theta0
+    theta = full(sol.x) if prob.cost(full(sol.x)) <= prob.cost(theta0) else theta0
     final_cost = prob.cost(theta)
     if not prob.history or prob.history[-1] != final_cost:
         prob.history.append(final_cost)
