@@ -89,14 +89,31 @@ def _full_rank(M: np.ndarray, rows: bool) -> bool:
     return s.size >= k and s[k - 1] > 1e-10 * max(1.0, s[0])
 
 
+def _quasi_triangular_eigvals(T: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a real Schur form (1 x 1 and 2 x 2 diagonal blocks), without a new solve."""
+    m = T.shape[0]
+    lam = np.empty(m, dtype=complex)
+    i = 0
+    while i < m:
+        if i + 1 < m and T[i + 1, i] != 0.0:
+            a, b, c, d = T[i, i], T[i, i + 1], T[i + 1, i], T[i + 1, i + 1]
+            root = np.sqrt(complex(0.25 * (a - d) ** 2 + b * c))
+            lam[i], lam[i + 1] = 0.5 * (a + d) + root, 0.5 * (a + d) - root
+            i += 2
+        else:
+            lam[i] = T[i, i]
+            i += 1
+    return lam
+
+
 def _stable_subspace_ric(H: np.ndarray, tol: float) -> np.ndarray | None:
     """Stabilising solution X of the Riccati equation of Hamiltonian H, or None when H is not in
     dom(Ric) (eigenvalues on the imaginary axis, or a singular X1)."""
     n = H.shape[0] // 2
-    lam = np.linalg.eigvals(H)
+    T, Z, sdim = scipy.linalg.schur(H, sort="lhp")
+    lam = _quasi_triangular_eigvals(T)
     if np.min(np.abs(lam.real)) <= tol * max(1.0, float(np.max(np.abs(lam)))):
         return None
-    T, Z, sdim = scipy.linalg.schur(H, sort="lhp")
     if sdim != n:
         return None
     X1, X2 = Z[:n, :n], Z[n:, :n]
@@ -378,18 +395,32 @@ def _riccati_route(
     C = np.vstack([pr.C1, pr.C2])
     D = np.block([[pr.D11, pr.D12], [pr.D21, pr.D22]])
     best: tuple[float, control.StateSpace] | None = None
-    for margin in (1e-5, 1e-4, 1e-3, 1e-2, 3e-2):
+
+    def attempt(margin: float) -> bool:
+        """SB10FD's central controller at ``hi (1 + margin)``, verified on P; True when it
+        achieves that level (best is updated with any finite verified level)."""
+        nonlocal best
         level = hi * (1 + margin)
         try:
             Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, nw + nu, nz + ny, ncon, nmeas, level, A, B, C, D)
         except Exception:  # noqa: BLE001 - SB10FD reports an unreachable level by raising
-            continue
+            return False
         K = undo_d22(control.ss(Ak, Bk, Ck, Dk))
         g = _verified(P, K, nmeas, ncon)
         if np.isfinite(g) and (best is None or g < best[0]):
             best = (g, K)
-        if best is not None and best[0] <= level * (1 + 1e-6):
-            break
+        return bool(np.isfinite(g) and g <= level * (1 + 1e-6))
+
+    # Close to the optimum the central controller's entries grow and rounding spoils it: start at
+    # a margin of 1e-3, go down while the controller still achieves its level, up until it does.
+    if attempt(1e-3):
+        for margin in (1e-4, 1e-5):
+            if not attempt(margin):
+                break
+    else:
+        for margin in (1e-2, 3e-2, 1e-1):
+            if attempt(margin):
+                break
     if best is None:
         return None
     return ReferenceResult(best[0], float(hi), best[1], "riccati", eps, lo, rtol)
