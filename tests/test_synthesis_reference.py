@@ -4,11 +4,15 @@ weights / augmented plant helpers against python-control."""
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
+
 import control
 import numpy as np
 import pytest
 from _compleib import load_compleib
 
+from labrig.models import plant_from_calibration
 from labrig.synthesis import (
     augmented_plant,
     hinfnorm,
@@ -114,6 +118,28 @@ def test_singular_state_feedback_problem_has_its_analytic_optimum(a, rho):
     assert ref.bound_tol < 1e-3
     assert optimum * (1 - 1e-6) <= ref.gamma <= optimum * (1 + 1e-3)
     assert ref.gamma == pytest.approx(_verified_by_ab13dd(P, ref, 1, 1), rel=1e-6)
+
+
+def test_lightly_damped_fem_beam_lmi_and_exact_riccati_agree():
+    """The shipped beam FEM (3 modes, lightly damped, poles from 0.6 to 790 rad/s) with the lab's
+    weight on the sensor, an effort penalty and sensor noise: a regular plant. The scaled LMI
+    bound and the exact two-Riccati bisection, two independent characterisations, agree."""
+    path = Path(__file__).resolve().parents[1] / "calibrations" / "beam.toml"
+    table = tomllib.loads(path.read_text())["plant"]
+    table = dict(table, reduction=dict(table.get("reduction") or {}, n_modes=3))
+    G = plant_from_calibration(table, path)
+    aug = augmented_plant(G, ["act1", "act2"], ["sensor"], {"sensor": performance_weight()},
+                          disturbances=["act1"], control_penalty={"act1": 0.01, "act2": 0.01},
+                          noise=1e-3)
+    P, ny, nu = aug.P, aug.nmeas, aug.ncon
+    exact = hinfsyn_reference(P, ny, nu, method="riccati")
+    assert exact.regularization == 0.0
+    D = np.array(P.D)
+    D[-ny:, -nu:] = 0.0  # the LMIs do not depend on D22 (a loop transformation)
+    lmi = lmi_bound(split_plant(control.ss(P.A, P.B, P.C, D), ny, nu))
+    assert lmi.gamma == pytest.approx(exact.bound, rel=1e-5)
+    assert exact.bound <= exact.gamma <= exact.bound * (1 + 2e-3)
+    assert exact.gamma == pytest.approx(_verified_by_ab13dd(P, exact, ny, nu), rel=1e-5)
 
 
 def test_sb10ad_route_and_riccati_route_agree():
