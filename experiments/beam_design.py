@@ -94,7 +94,7 @@ from labrig.synthesis import (
 FREQUENCY_HZ = 80.0          # the disturbance, between the 2nd (52 Hz) and 3rd (126 Hz) modes
 DISTURBANCE_V = 40.0         # Act2 amplitude of the 80 Hz test (beam-80hz --amplitude)
 ORDER = 5                    # controller order, as in the lab
-WP_PEAK = 15.0               # Wp at 80 Hz: |S(80 Hz)| <= 1/(15 sqrt 2) at gamma = 1 (97 %)
+WP_PEAK = 30.0               # Wp at 80 Hz: |S(80 Hz)| <= 1/(30 sqrt 2) at gamma = 1 (97.6 %)
 WP_DAMPING = 0.005           # width of Wp's peak (damping of its band-pass): +-0.4 Hz at -3 dB
 MAX_SENSITIVITY = 2.0        # Wp away from 80 Hz is 1/2: |S| <= 2 (6 dB) at gamma = 1
 WD_DAMPING = 0.01            # the disturbance model's band-pass: a sine, +-0.8 Hz at -3 dB
@@ -491,7 +491,7 @@ def _figure(path: Path, G: control.StateSpace, K: control.StateSpace, Kd: contro
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    f = np.geomspace(1.0, 0.49 * rate, 3000)
+    f = np.geomspace(0.1, 0.49 * rate, 4000)
     w = 2 * np.pi * f
     dt = 1.0 / rate
     H = control.frequency_response(G, w, squeeze=False).complex
