@@ -216,10 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"beam-design: {ORDER}th-order H-infinity controller from {source} "
           f"({identified.nstates} states); {elapsed:.1f} s (hinfstruct {synthesis_s:.1f} s, "
           f"{len(result.info)} starts)")
-    print(f"  weights: Wp {WP_PEAK:g} at {FREQUENCY_HZ:g} Hz (|S| <= {1 / WP_PEAK:.3g}), "
-          f"1/{MAX_SENSITIVITY:g} elsewhere; Wd band-pass at {FREQUENCY_HZ:g} Hz x "
-          f"{DISTURBANCE_V:g} V; Wu 1 -> 100 over {ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per "
-          f"{u_max:g} V; latency {LATENCY_SAMPLES:g} samples (Pade)")
+    print(f"  weights: Wp {WP_PEAK:g} at {FREQUENCY_HZ:g} Hz +-{WP_DAMPING * FREQUENCY_HZ:.2g} Hz "
+          f"(|S| <= {1 / (np.sqrt(2) * WP_PEAK):.3g} there with the disturbance channel), "
+          f"1/{MAX_SENSITIVITY:g} elsewhere (|S| <= {MAX_SENSITIVITY:g}); Wd band-pass at "
+          f"{FREQUENCY_HZ:g} Hz x {DISTURBANCE_V:g} V; Wu 1 -> 100 over "
+          f"{ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per {u_max:g} V; latency "
+          f"{LATENCY_SAMPLES:g} samples (Pade)")
     reference_text = (f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}" if args.reference
                       else "full-order reference: --reference")
     print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, {reference_text}); starts: "
