@@ -10,6 +10,12 @@ single-writer/multiple-reader (SWMR) mode, and flushes at least once a second (b
 block), so a reader can follow a live run and a writer killed by SIGKILL leaves a file from which
 every sample up to the last flush reads back. :func:`open_run` is the reader.
 
+A live file has two moments a reader cannot read it: while the writer lays the file out (a
+few milliseconds before SWMR mode starts; HDF5 keeps the file locked), and briefly while the writer
+adds a stream or a result (HDF5's SWMR promises readers only appends to existing datasets, so a
+reader can meet a new object not yet flushed whole). Both raise :class:`RunFileNotReady`;
+``open_run(path, wait_s=...)`` and :func:`read_run` retry until a deadline.
+
 Example::
 
     with RunWriter("runs/demo.h5", {"experiment": "demo", "run_id": "r1"}) as w:
@@ -22,17 +28,21 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import errno
+import functools
 import json
 import math
 import os
 import socket
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import h5py
 import numpy as np
@@ -152,6 +162,12 @@ class RunWriter:
     file at least every ``flush_interval_s`` seconds, so a reader sees data at most that old and a
     killed writer loses at most that much. :meth:`close` records the final status.
 
+    ``layout``, if given, is called with the open ``h5py.File`` after labrig's own layout and
+    before SWMR mode starts: the one moment groups, datasets or attributes of the caller's own can
+    be added such that a reader of the live file sees them whole. The file stays locked (readers
+    get :class:`RunFileNotReady`) until it returns; if it raises, the file is closed and the error
+    propagates.
+
     Example::
 
         w = RunWriter("run.h5", {"experiment": "beam-80hz", "run_id": "20261212T050102Z-a1b2"})
@@ -169,7 +185,10 @@ class RunWriter:
         flush_interval_s: float = 1.0,
         compression_level: int = 4,
         overwrite: bool = False,
+        layout: Callable[[h5py.File], None] | None = None,
     ) -> None:
+        if layout is not None and not callable(layout):
+            raise TypeError(f"layout must be a callable taking the h5py.File, got {layout!r}")
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(
                 f"flush_interval_s must be a positive number, got {flush_interval_s!r}")
@@ -221,6 +240,12 @@ class RunWriter:
             compression_opts=self.compression_level,
             shuffle=True,
         )
+        if layout is not None:
+            try:
+                layout(self._file)
+            except BaseException:
+                self._file.close()
+                raise
         self._file.swmr_mode = True
         self._file.flush()
         self._last_flush = time.monotonic()
@@ -398,7 +423,7 @@ class RunWriter:
                 if key == "schema":
                     raise ValueError("the schema attribute is fixed")
                 self._file.attrs[key] = _attr_value(value)
-            self._dirty = True
+            self._flush_locked()  # a changed attribute is whole for readers once flushed
 
     # --- flushing and closing ---
 
@@ -513,6 +538,97 @@ def _check_result_name(name: str) -> None:
 
 # --- the reader -----------------------------------------------------------------------------------
 
+T = TypeVar("T")
+
+#: What h5py raises when a live file changes under a reader (an object past the end of the file
+#: the reader knows, a checksum that does not match, a link whose object is not there yet), and
+#: what a model group not yet written whole raises (ConfigError is a ValueError).
+_READ_ERRORS = (KeyError, OSError, RuntimeError, ValueError)
+#: HDF5 reads a metadata block whose checksum fails again and again, sleeping 1, 2, 4, ... ns in
+#: between; its default of 100 attempts sleeps ~2**100 ns (for ever) on a block a live writer
+#: has moved. 24 attempts give up after ~17 ms and let the reader open the file afresh.
+METADATA_READ_ATTEMPTS = 24
+#: HDF5 writes a new file's superblock at once; a run file still empty after this long was left
+#: by a writer that stopped as it created it.
+_EMPTY_GRACE_S = 10.0
+
+
+class RunFileNotReady(LabrigError):
+    """A live run file cannot be read at this moment: its writer is still laying the file out
+    (before SWMR mode starts), or is adding a stream or a result not yet flushed whole. Reading
+    again a moment later works; ``open_run(path, wait_s=...)`` and :func:`read_run` retry until a
+    deadline.
+
+    Example::
+
+        try:
+            run = open_run(path)
+        except RunFileNotReady:
+            run = open_run(path, wait_s=5.0)
+    """
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = Path(path)
+        super().__init__(message)
+
+
+def _not_ready_message(path: Path) -> str:
+    return (f"run file {path} is being created by a running experiment; not ready yet, "
+            "retry in a second")
+
+
+@functools.cache
+def _read_attempts_setter() -> Any:
+    """HDF5's ``H5Pset_metadata_read_attempts`` from the library h5py runs on (found through an
+    h5py extension module, whose dependencies the loader searches), or None where the loader
+    cannot find it that way; h5py does not wrap it."""
+    try:
+        function = ctypes.CDLL(h5py.h5p.__file__).H5Pset_metadata_read_attempts
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_int64, ctypes.c_uint]
+    function.restype = ctypes.c_int
+    return function
+
+
+def _reader_fapl() -> h5py.h5p.PropFAID:
+    """File access properties of a reader: :data:`METADATA_READ_ATTEMPTS` where settable."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    setter = _read_attempts_setter()
+    if setter is not None:
+        setter(fapl.id, METADATA_READ_ATTEMPTS)
+    return fapl
+
+
+def _open_failure(path: Path, exc: OSError) -> LabrigError:
+    """The error to report for an HDF5 open of the run file ``path`` that failed with ``exc``."""
+    text = str(exc)
+    if exc.errno == errno.EAGAIN or "unable to lock file" in text:
+        # only a writer that has not started SWMR mode holds the file's lock: the layout window
+        return RunFileNotReady(path, _not_ready_message(path))
+    if "not already open for SWMR writing" in text:
+        # marked as open for writing, not in SWMR mode, and nobody holds the lock
+        if os.environ.get("HDF5_USE_FILE_LOCKING", "").upper() == "FALSE":
+            return RunFileNotReady(path, (
+                f"run file {path} is being created by a running experiment, or its writer "
+                "stopped while creating it (with HDF5_USE_FILE_LOCKING=FALSE the two look "
+                "alike); retry in a second"))
+        return LabrigError(
+            f"run file {path} was left unfinished: its writer stopped (was killed) while laying "
+            "the file out, before the run recorded anything; it holds no samples, events or "
+            "results")
+    try:
+        info = path.stat()
+    except OSError:
+        info = None
+    if info is not None and info.st_size == 0:
+        if time.time() - info.st_mtime < _EMPTY_GRACE_S:
+            return RunFileNotReady(path, _not_ready_message(path))
+        return LabrigError(
+            f"run file {path} is empty: its writer stopped (was killed) as it created the file, "
+            "before the run recorded anything")
+    return LabrigError(f"{path}: not a readable HDF5 run file ({exc})")
+
 
 class Event(NamedTuple):
     """One event: ``t`` seconds since the run's start, ``kind`` and ``message``."""
@@ -537,7 +653,8 @@ class Metric(NamedTuple):
 class Stream:
     """One stream of a run file: ``channels``, ``units``, ``sample_rate_hz``, ``t0`` and the
     samples. ``data`` reads every sample (shape ``(samples, channels)``), ``time`` is the matching
-    time vector in seconds, ``stream["sensor"]`` one channel, ``read(start_s, stop_s)`` a window.
+    time vector in seconds, ``stream["sensor"]`` one channel, ``read(start_s, stop_s)`` a window,
+    ``rows(first, stop)`` samples by index.
 
     Example: ``t, y = run.streams["sensors"].read(10.0, 12.0)``.
     """
@@ -545,17 +662,19 @@ class Stream:
     def __init__(self, run: RunFile, name: str) -> None:
         self._run = run
         self.name = name
-        attrs = self.dataset.attrs
-        self.channels: list[str] = _decode(attrs["channels"])
-        self.units: list[str] = _decode(attrs["units"])
-        self.sample_rate_hz = float(attrs["sample_rate_hz"])
-        self.t0 = float(attrs["t0"])
+        with run._reading(f"stream {name!r}"):
+            attrs = self.dataset.attrs
+            self.channels: list[str] = _decode(attrs["channels"])
+            self.units: list[str] = _decode(attrs["units"])
+            self.sample_rate_hz = float(attrs["sample_rate_hz"])
+            self.t0 = float(attrs["t0"])
 
     @property
     def dataset(self) -> h5py.Dataset:
         """The ``h5py.Dataset`` (refreshed), for reading slices of a long stream lazily."""
-        dataset = self._run.h5["streams"][self.name]["data"]
-        dataset.refresh()
+        with self._run._reading(f"stream {self.name!r}"):
+            dataset = self._run.h5["streams"][self.name]["data"]
+            dataset.refresh()
         return dataset
 
     @property
@@ -573,7 +692,14 @@ class Stream:
     @property
     def data(self) -> np.ndarray:
         """Every sample, shape ``(samples, channels)``."""
-        return self.dataset[()]
+        return self.rows()
+
+    def rows(self, first: int = 0, stop: int | None = None) -> np.ndarray:
+        """Samples ``first`` to ``stop - 1`` (all from ``first`` when ``stop`` is None), shape
+        ``(samples, channels)``. Example: ``stream.rows(0, 1000)``."""
+        dataset = self.dataset
+        with self._run._reading(f"samples of stream {self.name!r}"):
+            return dataset[first:stop]
 
     @property
     def time(self) -> np.ndarray:
@@ -583,13 +709,12 @@ class Stream:
     def read(self, start_s: float | None = None, stop_s: float | None = None
              ) -> tuple[np.ndarray, np.ndarray]:
         """Samples with ``start_s <= t < stop_s``: ``(time (n,), data (n, channels))``."""
-        dataset = self.dataset
-        n = dataset.shape[0]
+        n = self.n_samples
         first = 0 if start_s is None else math.ceil((start_s - self.t0) * self.sample_rate_hz)
         last = n if stop_s is None else math.ceil((stop_s - self.t0) * self.sample_rate_hz)
         first, last = max(0, min(first, n)), max(0, min(last, n))
         last = max(first, last)
-        return self.t0 + np.arange(first, last) / self.sample_rate_hz, dataset[first:last]
+        return self.t0 + np.arange(first, last) / self.sample_rate_hz, self.rows(first, last)
 
     def __getitem__(self, channel: str) -> np.ndarray:
         try:
@@ -597,7 +722,9 @@ class Stream:
         except ValueError:
             raise KeyError(f"stream {self.name!r} has no channel {channel!r}; "
                            f"channels: {self.channels}") from None
-        return self.dataset[:, k]
+        dataset = self.dataset
+        with self._run._reading(f"samples of stream {self.name!r}"):
+            return dataset[:, k]
 
     def __repr__(self) -> str:
         return (f"Stream({self.name!r}, {self.n_samples} x {len(self.channels)}, "
@@ -617,12 +744,32 @@ class Results:
     array_attrs: dict[str, dict[str, Any]]
 
 
+def _writer_alive(status: str, host: str, pid: Any) -> bool | None:
+    """Whether the writer of a file recorded with ``status``, ``host``, ``pid`` still exists
+    (None: another host's, or not to be told)."""
+    if status != "running":
+        return False
+    if host != socket.gethostname():
+        return None
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError, TypeError):
+        return None
+    return True
+
+
 class RunFile:
     """A run file opened for reading (also while it is being written, or after its writer died).
 
     ``metadata`` (root attributes, ``parameters`` and ``seeds`` decoded from JSON), ``streams``
     (:class:`Stream` by name), ``events`` (list of :class:`Event`), ``results`` (:class:`Results`).
     :meth:`refresh` re-reads a live file. Use :func:`open_run` to get one.
+
+    Reading a live file can meet a part its writer is adding right then: that raises
+    :class:`RunFileNotReady` (``refresh()`` and read again, or use :func:`read_run`). A part that
+    cannot be read in a file whose writer is gone raises a LabrigError naming it.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -633,15 +780,53 @@ class RunFile:
         self._open()
 
     def _open(self) -> None:
+        flags = h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ
         try:
-            self._file = h5py.File(self.path, "r", libver="latest", swmr=True)
+            fid = h5py.h5f.open(os.fsencode(self.path), flags, fapl=_reader_fapl())
         except OSError as exc:
-            raise LabrigError(f"{self.path}: not a readable HDF5 run file ({exc})") from None
-        schema = _decode(self._file.attrs.get("schema", ""))
-        if schema != SCHEMA:
-            self._file.close()
-            raise ConfigError(self.path, "schema", f"{SCHEMA!r} (a labrig run file)",
-                              schema or "no schema attribute")
+            raise _open_failure(self.path, exc) from None
+        self._file = h5py.File(fid)
+        try:
+            with self._reading("its root attributes"):
+                schema = _decode(self._file.attrs.get("schema", ""))
+            if schema != SCHEMA:
+                raise ConfigError(self.path, "schema", f"{SCHEMA!r} (a labrig run file)",
+                                  schema or "no schema attribute")
+            with self._reading("its layout (/streams, /events, /results)"):
+                for name in ("streams", "events", "results"):
+                    self._file[name]
+        except BaseException:
+            self.close()
+            raise
+
+    @contextlib.contextmanager
+    def _reading(self, what: str) -> Iterator[None]:
+        """Report what h5py raises while reading ``what`` as :class:`RunFileNotReady` (the writer
+        is live: the file changed under the reader) or as a LabrigError naming the part."""
+        try:
+            yield
+        except RunFileNotReady:
+            raise
+        except _READ_ERRORS as exc:
+            raise self._read_failure(what, exc) from None
+
+    def _read_failure(self, what: str, exc: Exception) -> LabrigError:
+        try:
+            status = self._raw_attr("status")
+            alive = _writer_alive(status, self._raw_attr("host"), self._raw_attr("pid", -1))
+        except _READ_ERRORS:
+            status, alive = "running", None
+        if status == "running" and alive is not False:
+            return RunFileNotReady(self.path, (
+                f"run file {self.path} is being written by a running experiment, which was "
+                f"adding {what} as it was read; not ready yet, retry in a second "
+                f"({type(exc).__name__}: {exc})"))
+        if isinstance(exc, LabrigError):
+            return exc
+        cause = ("its writer was killed while writing it" if status == "running"
+                 else "the file is damaged")
+        return LabrigError(f"{self.path}: {what} cannot be read "
+                           f"({type(exc).__name__}: {exc}); {cause}")
 
     def refresh(self) -> RunFile:
         """Re-open the file to see what a live writer added (new samples, events, results)."""
@@ -670,15 +855,21 @@ class RunFile:
     @property
     def metadata(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for key, value in self.h5.attrs.items():
+        with self._reading("its root attributes"):
+            items = list(self.h5.attrs.items())
+        for key, value in items:
             value = _decode(value)
             if key in JSON_ATTRIBUTES and isinstance(value, str) and value:
                 value = json.loads(value)
             out[key] = value
         return out
 
-    def _attr(self, key: str, default: Any = "") -> Any:
+    def _raw_attr(self, key: str, default: Any = "") -> Any:
         return _decode(self.h5.attrs.get(key, default))
+
+    def _attr(self, key: str, default: Any = "") -> Any:
+        with self._reading(f"its root attribute {key!r}"):
+            return self._raw_attr(key, default)
 
     @property
     def run_id(self) -> str:
@@ -697,17 +888,7 @@ class RunFile:
     def writer_alive(self) -> bool | None:
         """For a run recorded as running: whether its writer process still exists (``None`` when
         it ran on another host); ``False`` also for a finished run."""
-        if self.status != "running":
-            return False
-        if self._attr("host") != socket.gethostname():
-            return None
-        try:
-            os.kill(int(self._attr("pid", -1)), 0)
-        except ProcessLookupError:
-            return False
-        except (PermissionError, OverflowError, ValueError):
-            return None
-        return True
+        return _writer_alive(self.status, self._attr("host"), self._attr("pid", -1))
 
     @property
     def effective_status(self) -> str:
@@ -736,34 +917,45 @@ class RunFile:
 
     @property
     def streams(self) -> dict[str, Stream]:
-        return {name: Stream(self, name) for name in self.h5["streams"]}
+        with self._reading("/streams"):
+            names = list(self.h5["streams"])
+        return {name: Stream(self, name) for name in names}
 
     @property
     def events(self) -> list[Event]:
-        dataset = self.h5["events"]
-        dataset.refresh()
-        rows = dataset[()]
+        with self._reading("/events"):
+            dataset = self.h5["events"]
+            dataset.refresh()
+            rows = dataset[()]
         return [Event(float(r["time"]), _decode(r["kind"]), _decode(r["message"])) for r in rows]
 
     @property
     def results(self) -> Results:
-        group = self.h5["results"]
-        models = {k: read_statespace_group(g) for k, g in group["models"].items()}
-        controllers = {k: read_statespace_group(g) for k, g in group["controllers"].items()}
-        metrics = {}
-        for name, dataset in group["metrics"].items():
-            value = dataset[()]
-            value = float(value) if np.ndim(value) == 0 else np.asarray(value)
-            metrics[name] = Metric(value, _decode(dataset.attrs.get("unit", "")))
-        arrays = {k: d[()] for k, d in group["arrays"].items()}
-        attrs = {k: {a: _decode(v) for a, v in d.attrs.items()} for k, d in group["arrays"].items()}
+        with self._reading("/results"):
+            group = self.h5["results"]
+            models = {k: read_statespace_group(group["models"][k]) for k in group["models"]}
+            controllers = {k: read_statespace_group(group["controllers"][k])
+                           for k in group["controllers"]}
+            metrics = {}
+            for name in group["metrics"]:
+                dataset = group["metrics"][name]
+                value = dataset[()]
+                value = float(value) if np.ndim(value) == 0 else np.asarray(value)
+                metrics[name] = Metric(value, _decode(dataset.attrs.get("unit", "")))
+            arrays, attrs = {}, {}
+            for name in group["arrays"]:
+                dataset = group["arrays"][name]
+                arrays[name] = dataset[()]
+                attrs[name] = {a: _decode(v) for a, v in dataset.attrs.items()}
         return Results(models, controllers, metrics, arrays, attrs)
 
     @property
     def headline(self) -> tuple[str, Metric] | None:
         """The metric named by the ``headline`` attribute, if any: ``(name, Metric)``."""
         name = self._attr("headline")
-        if not name or name not in self.h5["results/metrics"]:
+        with self._reading("/results/metrics"):
+            present = bool(name) and name in self.h5["results/metrics"]
+        if not present:
             return None
         return name, self.results.metrics[name]
 
@@ -771,8 +963,30 @@ class RunFile:
         return f"RunFile({str(self.path)!r}, run_id={self.run_id!r}, status={self.status!r})"
 
 
-def open_run(path: str | Path) -> RunFile:
+def _retry(attempt: Callable[[], T], path: Path, wait_s: float, poll_s: float) -> T:
+    """``attempt()`` again every ``poll_s`` while it raises RunFileNotReady (or ``path`` does not
+    exist yet) and ``wait_s`` seconds have not passed; then its result or its error."""
+    if not (wait_s >= 0 and math.isfinite(wait_s)):
+        raise ValueError(f"wait_s must be a finite number of seconds >= 0, got {wait_s!r}")
+    if not (poll_s > 0 and math.isfinite(poll_s)):
+        raise ValueError(f"poll_s must be a positive number of seconds, got {poll_s!r}")
+    deadline = time.monotonic() + wait_s
+    while True:
+        if path.exists() or time.monotonic() >= deadline:
+            try:
+                return attempt()
+            except RunFileNotReady:
+                if time.monotonic() >= deadline:
+                    raise
+        time.sleep(max(0.0, min(poll_s, deadline - time.monotonic())))
+
+
+def open_run(path: str | Path, *, wait_s: float = 0.0, poll_s: float = 0.05) -> RunFile:
     """Open a run file for reading: finished, live (being written), or left by a killed writer.
+
+    A live file its writer is still laying out raises :class:`RunFileNotReady`; with ``wait_s``
+    seconds, ``open_run`` tries again every ``poll_s`` until it opens (also waiting for the file
+    to appear) or the time is up. To read a live file whole, use :func:`read_run`.
 
     Example::
 
@@ -780,8 +994,29 @@ def open_run(path: str | Path) -> RunFile:
         run.metadata["parameters"], run.status
         y = run.streams["sensors"]["sensor"]         # one channel, volts
         sys = run.results.models["beam14"]           # control.StateSpace
+        live = open_run("runs/20261212T050102Z-a1b2/run.h5", wait_s=5.0)   # just started
     """
-    return RunFile(path)
+    path = Path(path)
+    return _retry(lambda: RunFile(path), path, wait_s, poll_s)
+
+
+def read_run(path: str | Path, read: Callable[[RunFile], T], *, wait_s: float = 0.0,
+             poll_s: float = 0.05) -> T:
+    """``read(run)`` on the run file at ``path``, opened afresh and read again every ``poll_s``
+    while the live file is not ready (:class:`RunFileNotReady`) until ``wait_s`` seconds pass.
+    ``read`` must not keep the RunFile (it is closed on return).
+
+    Example::
+
+        n = read_run(path, lambda run: run.streams["sensors"].n_samples, wait_s=5.0)
+    """
+    path = Path(path)
+
+    def attempt() -> T:
+        with RunFile(path) as run:
+            return read(run)
+
+    return _retry(attempt, path, wait_s, poll_s)
 
 
 def iter_run_files(folder: str | Path) -> Iterator[Path]:
@@ -795,7 +1030,7 @@ def newest_run(folder: str | Path, experiment: str) -> Path | None:
     """The newest completed run of ``experiment`` in ``folder`` (by start time, to the
     microsecond; run ids only resolve seconds), or None.
 
-    Files that cannot be read as run files are passed over.
+    Files that cannot be read as run files (also live ones not ready yet) are passed over.
     """
     found = []
     for path in iter_run_files(folder):

@@ -1,4 +1,8 @@
-"""``labrig runs [FOLDER]``: list runs (id, experiment, status, duration, headline metric)."""
+"""``labrig runs [FOLDER]``: list runs (id, experiment, status, duration, headline metric).
+
+A run whose file its writer is still laying out (or adding a stream to) right then is listed as
+``starting``; a file its writer left unreadable (killed while laying it out) as ``unreadable``
+with the reason."""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from labrig.errors import LabrigError
-from labrig.store import iter_run_files, open_run
+from labrig.store import RunFile, RunFileNotReady, iter_run_files, read_run
 
 DEFAULT_FOLDER = "runs"
 
@@ -22,26 +26,33 @@ def format_duration(seconds: float) -> str:
     return f"{hours} h {minutes:02d} min"
 
 
-def run_rows(folder: str | Path) -> list[dict[str, str]]:
+def _row(run: RunFile, path: Path) -> dict[str, str]:
+    headline = run.headline
+    return {
+        "id": run.run_id or path.parent.name,
+        "experiment": run.experiment,
+        "status": run.effective_status,
+        "duration": format_duration(run.duration_s),
+        "headline": f"{headline[0]} = {headline[1]}" if headline else "",
+        "path": str(path),
+    }
+
+
+def run_rows(folder: str | Path, wait_s: float = 0.5) -> list[dict[str, str]]:
     """One row per run file in ``folder``: id, experiment, status, duration, headline, path.
-    A file that cannot be read is listed with status ``unreadable`` and the reason."""
+    A live file not ready to be read (its writer is laying it out) is listed with status
+    ``starting``, after ``wait_s`` seconds of reading it again; a file that cannot be read with
+    status ``unreadable`` and the reason."""
     rows = []
     for path in iter_run_files(folder):
         try:
-            with open_run(path) as run:
-                headline = run.headline
-                rows.append({
-                    "id": run.run_id or path.parent.name,
-                    "experiment": run.experiment,
-                    "status": run.effective_status,
-                    "duration": format_duration(run.duration_s),
-                    "headline": f"{headline[0]} = {headline[1]}" if headline else "",
-                    "path": str(path),
-                })
+            rows.append(read_run(path, lambda run, p=path: _row(run, p), wait_s=wait_s))
         except (LabrigError, OSError, KeyError) as exc:
+            starting = isinstance(exc, RunFileNotReady)
             rows.append({"id": path.parent.name if path.name == "run.h5" else path.stem,
-                         "experiment": "", "status": "unreadable", "duration": "",
-                         "headline": str(exc), "path": str(path)})
+                         "experiment": "", "status": "starting" if starting else "unreadable",
+                         "duration": "", "headline": "" if starting else str(exc),
+                         "path": str(path)})
     rows.sort(key=lambda r: r["id"])
     return rows
 

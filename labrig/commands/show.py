@@ -3,7 +3,8 @@ results, and the summary of the run's CAN bus traffic log when one lies next to 
 (``run.can.blf`` or ``run.can.asc``: frames per identifier, error frames, bus load). RUN is a run
 file, a run folder, or a run id (or its unique prefix) in the folder of runs; a ``*.can.blf`` /
 ``*.can.asc`` file is summarised on its own. Works on a live run (the file is opened in SWMR read
-mode)."""
+mode); a run that has just started, whose file its writer is still laying out, is read again for
+up to ``--wait`` seconds before ``labrig show`` says it is not ready."""
 
 from __future__ import annotations
 
@@ -17,13 +18,15 @@ import numpy as np
 
 from labrig.commands.runs import DEFAULT_FOLDER, format_duration, table
 from labrig.errors import LabrigError
-from labrig.store import RunFile, Stream, iter_run_files, open_run
+from labrig.store import RunFile, Stream, iter_run_files, open_run, read_run
 
 SUMMARY_ROWS = 1 << 20
 #: Traffic-log formats, in the order they are looked for next to a run file.
 TRAFFIC_FORMATS = ("blf", "asc")
 #: The bitrate assumed for a log's bus load when neither --bitrate nor the calibration gives one.
 DEFAULT_BITRATE_BPS = 1_000_000
+#: How long ``labrig show`` reads a live run file again while its writer is not ready (s).
+DEFAULT_WAIT_S = 2.0
 
 
 def resolve_run(run: str, folder: str | Path = DEFAULT_FOLDER) -> Path:
@@ -58,9 +61,8 @@ def stream_summary(stream: Stream) -> list[dict[str, str]]:
     squares = np.zeros(k)
     low = np.full(k, np.inf)
     high = np.full(k, -np.inf)
-    dataset = stream.dataset
     for start in range(0, n, SUMMARY_ROWS):
-        part = dataset[start : start + SUMMARY_ROWS]
+        part = stream.rows(start, min(n, start + SUMMARY_ROWS))
         total += part.sum(axis=0)
         squares += np.square(part).sum(axis=0)
         low = np.minimum(low, part.min(axis=0))
@@ -227,10 +229,15 @@ def _show_log(args: argparse.Namespace, path: Path) -> int:
 def main(args: argparse.Namespace) -> int:
     if is_traffic_log(args.run):
         return _show_log(args, Path(args.run))
+    if not (args.wait >= 0):
+        raise LabrigError(f"--wait must be a number of seconds >= 0, got {args.wait}")
     path = resolve_run(args.run, args.folder)
-    with open_run(path) as run:
-        print(describe(run, max_events=args.events))
-        calibration = str(run.metadata.get("calibration") or "")
+
+    def read(run: RunFile) -> tuple[str, str]:
+        return describe(run, max_events=args.events), str(run.metadata.get("calibration") or "")
+
+    text, calibration = read_run(path, read, wait_s=args.wait)
+    print(text)
     logs = traffic_logs(path)
     if logs:
         bitrate = _bitrate(args, calibration)
@@ -257,6 +264,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="folder of runs to look the id up in (default: %(default)s)")
     parser.add_argument("--events", type=int, default=50, metavar="N",
                         help="show at most the last N events (default: %(default)s)")
+    parser.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, metavar="S",
+                        help="a live run whose writer is still laying out its file (or adding "
+                             "a stream) is read again for up to S seconds "
+                             "(default: %(default)s)")
     parser.add_argument("--bitrate", type=float, default=None, metavar="BPS",
                         help="the CAN bus bitrate for the traffic log's bus load, bit/s "
                              "(default: the run's calibration, [amplifier.canamp] bitrate, else "
