@@ -7,6 +7,7 @@ import contextlib
 import ctypes
 import importlib
 import math
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -229,6 +230,24 @@ def test_lightly_damped_discrete_system_against_tustin_reference() -> None:
     assert gamma >= direct * (1 - 1e-9)  # never below what AB13DD found on the unit circle
 
 
+def test_discrete_delay_poles_at_zero_and_negative_real_poles() -> None:
+    # one sample of latency on a lightly damped discrete mode (poles at z = 0) and a pole on the
+    # negative real axis: no warnings (log z of those poles), AB13DD's value, with a warm start too
+    rng = np.random.default_rng(12)
+    mode = control.c2d(modal_system(4, 1, 1, rng), 1e-3)
+    A = scipy.linalg.block_diag(np.asarray(mode.A), [[0.0]], [[-0.6]])
+    A[:4, 4:5] = np.asarray(mode.B)  # the mode is driven by the delayed input
+    B = np.vstack((np.zeros((4, 1)), [[1.0]], [[0.2]]))
+    C = np.hstack((np.asarray(mode.C), [[0.0, 1.0]]))
+    delayed = control.ss(A, B, C, [[0.0]], 1e-3)
+    ref, _ = ab13dd(delayed, 1e-11)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gamma, omega = hinfnorm(delayed)
+        assert rel(gamma, ref) <= 1e-6
+        assert rel(hinfnorm(delayed, omega0=omega)[0], ref) <= 1e-6
+
+
 def test_discrete_mode_near_nyquist() -> None:
     dt = 1e-3
     w = 0.99 * math.pi / dt
@@ -420,7 +439,10 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
     d_norm = float(np.linalg.norm(D, 2))
     for level in (d_norm + 0.7 * (gamma - d_norm), gamma * (1 + 1e-8), 1.5 * gamma):
         ham = Hamiltonian(A, B, C, D, level)
-        lam = np.linalg.eigvals(ham.dense())
+        H = ham.dense()
+        W = ham.squared()  # from its blocks for the real modal forms without D
+        assert np.abs(W - H @ H).max() <= 1e-14 * np.abs(W).max()
+        lam = np.linalg.eigvals(H)
         mu = ham.squared_eigvals()
         # each mu is a double eigenvalue of H^2: match it twice against lam^2
         d = np.abs(np.concatenate((mu, mu))[:, None] - (lam**2)[None, :])
@@ -609,6 +631,38 @@ def test_beam_closed_loop_on_the_schur_route() -> None:
     x = np.linalg.solve(1.9j * np.eye(27) - A, B @ v)
     np.testing.assert_allclose(dC, np.real(np.outer(np.conj(u), x)), rtol=1e-8,
                                atol=1e-9 * np.abs(x).max())
+
+
+def test_openblas_on_one_thread_inside_then_restored(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the real OpenBLAS copies of numpy and scipy: one thread during the norm (tiny threaded
+    # calls stall on a busy machine), the previous count afterwards, also after an exception
+    module = importlib.import_module("labrig.synthesis.hinfnorm")
+    controls = module._openblas_thread_controls()
+    if not controls:
+        pytest.skip("numpy and scipy do not use OpenBLAS here: no thread count to manage")
+    old = [get() for get, _ in controls]
+    for _, put in controls:
+        put(2)
+    seen: list[list[int]] = []
+    level_test = module.imaginary_axis_frequencies
+
+    def recording(*args: object, **kwargs: object) -> np.ndarray:
+        seen.append([get() for get, _ in controls])
+        return level_test(*args, **kwargs)
+
+    monkeypatch.setattr(module, "imaginary_axis_frequencies", recording)
+    try:
+        sys = modal_system(40, 3, 3, np.random.default_rng(3))
+        gamma, _ = hinfnorm(sys)
+        assert seen and all(counts == [1] * len(controls) for counts in seen)
+        assert [get() for get, _ in controls] == [2] * len(controls)
+        with pytest.raises(ValueError, match="finite"):
+            hinfnorm(control.ss(np.array([[np.nan]]), [[1.0]], [[1.0]], [[0.0]]))
+        assert [get() for get, _ in controls] == [2] * len(controls)
+        assert rel(gamma, ab13dd(sys, 1e-10)[0]) <= 1e-6
+    finally:
+        for (_, put), count in zip(controls, old, strict=True):
+            put(count)
 
 
 def test_frequency_derivative_against_finite_differences() -> None:

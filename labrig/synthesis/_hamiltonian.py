@@ -40,6 +40,8 @@ import scipy.linalg.cython_lapack
 ARNOLDI_MIN_STATES = 32
 #: Up to this state dimension the Arnoldi process multiplies by an explicitly formed ``H^2``.
 DENSE_SQUARE_MAX_STATES = 160
+#: From this state dimension on, ``H^2`` of a tridiagonal ``A`` is assembled from its blocks.
+_BLOCK_SQUARE_MIN_STATES = 64
 #: The squared route is used only while ``||H|| / min |eig(A)|`` stays below this spread.
 ARNOLDI_MAX_SPREAD = 1e4
 
@@ -223,6 +225,41 @@ class Hamiltonian:
             H[n:, n:] = -self.A.T
         return H
 
+    def squared(self) -> np.ndarray:
+        """The 2n x 2n matrix ``W = H^2``. Without ``D`` and with a tridiagonal ``A`` (a real modal
+        form), from its blocks: with ``G = Bg Bg^T`` and ``Q = -Cg^T Cg``,
+        ``W11 = A^2 + G Q``, ``W12 = A G - G A^T``, ``W21 = Q A - A^T Q``, ``W22 = W11^T``, where
+        the products by ``A`` are three diagonals and the rest thin products (from 64 states on,
+        where that halves the time of the dense product); otherwise the dense product."""
+        if self._has_d or self.n < _BLOCK_SQUARE_MIN_STATES:
+            H = self.dense()
+            return H @ H
+        if self._diagonals is None and self._At is None:
+            self._prepare_matvec()
+        if self._diagonals is None:
+            H = self.dense()
+            return H @ H
+        n = self.n
+        dd, up, lo = self._diagonals
+        d, u, low = dd[:n], up[: n - 1], lo[: n - 1]
+
+        def tri(M: np.ndarray, sup: np.ndarray, sub: np.ndarray) -> np.ndarray:
+            out = d[:, None] * M
+            out[:-1] += sup[:, None] * M[1:]
+            out[1:] += sub[:, None] * M[:-1]
+            return out
+
+        Bg, Cg = self.Lt, self.Px
+        X = tri(Bg, u, low)  # A Bg
+        Y = tri(Cg.T, low, u).T  # Cg A = (A^T Cg^T)^T
+        W = np.empty((2 * n, 2 * n))
+        W11 = tri(self.A, u, low) - (Bg @ (Bg.T @ Cg.T)) @ Cg
+        W[:n, :n] = W11
+        W[:n, n:] = X @ Bg.T - Bg @ X.T
+        W[n:, :n] = Y.T @ Cg - Cg.T @ Y
+        W[n:, n:] = W11.T
+        return W
+
     def norm_estimate(self) -> float:
         """An upper bound of ``||H||_2`` (Frobenius norms, cheap)."""
         if self._norm is None:
@@ -266,8 +303,7 @@ class Hamiltonian:
         w = _start_vector(2 * n)
         tiny = 1e3 * _EPS * self.norm_estimate() ** 2
         if n <= DENSE_SQUARE_MAX_STATES:
-            H = self.dense()
-            self._arnoldi_cached(H @ H, w, Hk, tiny)
+            self._arnoldi_cached(self.squared(), w, Hk, tiny)
         else:
             self._arnoldi_structured(w, Hk, tiny)
         return hessenberg_eigvals(Hk)

@@ -43,11 +43,17 @@ Example::
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 
 import control
 import numpy as np
+import scipy
 import scipy.linalg
 
 from labrig.synthesis._hamiltonian import (
@@ -78,6 +84,66 @@ _LARGE_STATES = 40
 _KEEP = 0.9
 
 _ztrsm = scipy.linalg.blas.ztrsm
+
+
+@functools.cache
+def _openblas_thread_controls() -> tuple[tuple[Callable[..., int], Callable[..., int]], ...]:
+    """``(get_num_threads, set_num_threads)`` of the OpenBLAS copies bundled with numpy's and
+    scipy's wheels (each has its own thread pool), or of a system OpenBLAS; empty when there is
+    none (another BLAS: nothing to do)."""
+    libs = []
+    for package in (np, scipy):
+        folder = Path(package.__file__).resolve().parent.parent / f"{package.__name__}.libs"
+        libs.extend(sorted(folder.glob("*openblas*.so*")))
+    controls = []
+    for lib in [*libs, None]:
+        try:
+            dll = ctypes.CDLL(str(lib) if lib is not None else None)
+        except OSError:
+            continue
+        for prefix, suffix in (("scipy_", "64_"), ("scipy_", ""), ("", "")):
+            get = getattr(dll, f"{prefix}openblas_get_num_threads{suffix}", None)
+            put = getattr(dll, f"{prefix}openblas_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                get.restype, get.argtypes = ctypes.c_int, []
+                put.restype, put.argtypes = None, [ctypes.c_int]
+                controls.append((get, put))
+                break
+        if controls and lib is None:
+            break
+    return tuple(controls)
+
+
+_blas_lock = threading.Lock()
+_blas_depth = 0
+_blas_saved: list[tuple[Callable[..., int], int]] = []
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """OpenBLAS on one thread inside (re-entrant, safe with several Python threads: the first to
+    enter sets it, the last to leave restores the previous counts). OpenBLAS threads even the tiny
+    calls made here (a 27 x 27 triangular solve, a 120 x 120 gemv), and on a machine where other
+    processes are busy its spinning threads make each of them take milliseconds: a norm at 27
+    states took 0.05-1.5 s instead of 2 ms. The setting is process-wide while active (pthread
+    builds of OpenBLAS have no per-thread count)."""
+    global _blas_depth
+    with _blas_lock:
+        if _blas_depth == 0:
+            _blas_saved[:] = [(put, get()) for get, put in _openblas_thread_controls()]
+            for put, count in _blas_saved:
+                if count != 1:
+                    put(1)
+        _blas_depth += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_depth -= 1
+            if _blas_depth == 0:
+                for put, count in _blas_saved:
+                    if count != 1:
+                        put(count)
 
 
 def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -188,7 +254,8 @@ class FrequencyResponse:
     """
 
     def __init__(self, sys: control.StateSpace) -> None:
-        self._setup(*_system_arrays(sys))
+        with _one_blas_thread():
+            self._setup(*_system_arrays(sys))
 
     @classmethod
     def from_arrays(
@@ -197,10 +264,11 @@ class FrequencyResponse:
         """Build from plain arrays ``A`` (n, n), ``B`` (n, m), ``C`` (p, n), ``D`` (p, m);
         ``dt`` the sampling period in s (0 for continuous time)."""
         self = cls.__new__(cls)
-        self._setup(
-            np.asarray(A, dtype=float), np.asarray(B, dtype=float),
-            np.asarray(C, dtype=float), np.asarray(D, dtype=float), float(dt),
-        )
+        with _one_blas_thread():
+            self._setup(
+                np.asarray(A, dtype=float), np.asarray(B, dtype=float),
+                np.asarray(C, dtype=float), np.asarray(D, dtype=float), float(dt),
+            )
         return self
 
     def _setup(
@@ -253,7 +321,7 @@ class FrequencyResponse:
                 cond = 1.0 / rcond if rcond > 0.0 else math.inf
             except (np.linalg.LinAlgError, ValueError):
                 cond = math.inf
-        self.poles = poles
+        self.poles = poles.astype(complex, copy=False)
         if blocks is not None:
             self._ct, self._bt = _block_products(B, C, pairs)
             self._pairs = pairs
@@ -682,8 +750,9 @@ def hinfnorm(
     """
     if not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
         raise ValueError(f"tol must be a relative tolerance in (0, 1), got {tol!r}")
-    fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
-    return _hinfnorm(fr, tol, omega0)
+    with _one_blas_thread():
+        fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
+        return _hinfnorm(fr, tol, omega0)
 
 
 def _hinfnorm(
@@ -707,9 +776,12 @@ def _hinfnorm(
     # --- candidates: pole frequencies, zero (and Nyquist), warm start
     upper = poles.imag >= 0.0
     cp = poles[upper]
+    # discrete poles enter through log z (a pole at z = 0, a delay, as if at |z| = 1e-300)
+    logp = np.log(np.where(np.abs(poles) > 1e-300, poles, 1e-300)) if dt else poles
+    lcp = logp[upper]
     if dt:
         wp = np.abs(np.angle(cp))
-        width = np.maximum(-np.log(np.abs(cp)), 1e-12)
+        width = np.minimum(np.maximum(-lcp.real, 1e-12), math.pi)
         edges = [0.0, math.pi]
     else:
         wp = np.abs(cp.imag)
@@ -717,11 +789,11 @@ def _hinfnorm(
         edges = [0.0]
     if fr.modal and wp.size > _MAX_POLE_CANDIDATES:
         keep = np.argsort(fr.peak_estimates()[upper])[::-1][:_MAX_POLE_CANDIDATES]
-        cp, wp, width = cp[keep], wp[keep], width[keep]
+        cp, lcp, wp, width = cp[keep], lcp[keep], wp[keep], width[keep]
     # well damped poles (real ones included) also at their magnitude: a band-pass made of real
     # poles peaks near |p|, not at Im p = 0
-    mag = np.abs(np.log(cp)) if dt else np.abs(cp)
-    damped = np.abs(np.log(np.abs(cp)) if dt else cp.real) > 0.2 * mag
+    mag = np.abs(lcp)
+    damped = np.abs(lcp.real) > 0.2 * mag
     wd = np.minimum(mag[damped], math.pi) if dt else mag[damped]
     min_pole = float(np.min(np.abs((poles - 1.0) / (poles + 1.0) if dt else poles)))
     typical = float(np.min(width))
@@ -734,7 +806,6 @@ def _hinfnorm(
             w0 = np.minimum(w0 * dt, math.pi)
         cw.append(w0)
         # length scale of a warm start: its distance to the nearest pole (on which G varies)
-        logp = np.log(poles) if dt else poles
         ch.append(np.maximum(np.min(np.abs(1j * w0[:, None] - logp[None, :]), axis=1), typical))
         warm = w0.size
     else:
