@@ -63,9 +63,11 @@ def record(sys: control.StateSpace, seed: int, n: int) -> IdData:
 
 
 def timed(fn):
-    t0 = time.perf_counter()
+    """(result, wall time s, CPU time s of this process): on a shared machine the wall time
+    includes waiting for a core, the CPU time does not."""
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
-    return out, time.perf_counter() - t0
+    return out, time.perf_counter() - t0, time.process_time() - c0
 
 
 def freq_error_percent(model) -> float:
@@ -86,16 +88,17 @@ def anchor_n4sid(data: IdData, horizon: int) -> control.StateSpace:
 
 
 def labrig_rows(est: IdData, val: IdData, horizon: int):
-    sub, t_sub = timed(lambda: n4sid(est, 14, horizon=horizon))
-    init, t_init = timed(lambda: initial_estimate(est, 14, horizon=horizon))
-    oe, t_oe = timed(lambda: pem(est, 14, focus="simulation", init=init))
-    pe, t_pe = timed(lambda: pem(est, 14, focus="prediction", init=init))
+    sub, t_sub, c_sub = timed(lambda: n4sid(est, 14, horizon=horizon))
+    init, t_init, c_init = timed(lambda: initial_estimate(est, 14, horizon=horizon))
+    oe, t_oe, c_oe = timed(lambda: pem(est, 14, focus="simulation", init=init))
+    pe, t_pe, c_pe = timed(lambda: pem(est, 14, focus="prediction", init=init))
+    nan = float("nan")
     return [
-        ("labrig n4sid (full rate)", t_sub, compare(sub, val).fit_percent[0], float("nan")),
-        ("labrig initial_estimate", t_init, compare(init, val).fit_percent[0], float("nan")),
-        ("labrig pem simulation", t_init + t_oe, compare(oe, val).fit_percent[0],
+        ("labrig n4sid (full rate)", t_sub, c_sub, compare(sub, val).fit_percent[0], nan),
+        ("labrig initial_estimate", t_init, c_init, compare(init, val).fit_percent[0], nan),
+        ("labrig pem simulation", t_init + t_oe, c_init + c_oe, compare(oe, val).fit_percent[0],
          freq_error_percent(oe)),
-        ("labrig pem prediction", t_init + t_pe, compare(pe, val).fit_percent[0],
+        ("labrig pem prediction", t_init + t_pe, c_init + c_pe, compare(pe, val).fit_percent[0],
          freq_error_percent(pe)),
     ], (oe.n_iterations, pe.n_iterations)
 
@@ -104,10 +107,10 @@ def table(title: str, rows, t_ref: float, fit_ref: float) -> None:
     print(title)
     if not np.isfinite(fit_ref):
         print("  (the anchor's model is unstable: its simulated output diverges, fit -inf)")
-    print(f"  {'method':28s} {'time s':>8s} {'x anchor':>9s} {'fit %':>8s} {'fit - anchor':>13s} "
-          f"{'max |df| %':>11s}")
-    for name, t, fit, df in rows:
-        print(f"  {name:28s} {t:8.2f} {t / t_ref:9.2f} {fit:8.3f} {fit - fit_ref:13.3f} "
+    print(f"  {'method':28s} {'time s':>8s} {'cpu s':>7s} {'x anchor':>9s} {'fit %':>8s} "
+          f"{'fit - anchor':>13s} {'max |df| %':>11s}")
+    for name, t, c, fit, df in rows:
+        print(f"  {name:28s} {t:8.2f} {c:7.2f} {t / t_ref:9.2f} {fit:8.3f} {fit - fit_ref:13.3f} "
               f"{df:11.4f}")
 
 
@@ -123,19 +126,20 @@ def main() -> None:
     print(f"true model's validation fit (noise floor): {compare(truth, val).fit_percent[0]:.3f} %")
 
     try:
-        ref_sys, t_ref = timed(lambda: anchor_n4sid(est, horizon))
+        ref_sys, t_ref, _ = timed(lambda: anchor_n4sid(est, horizon))
         fit_ref = compare(ref_sys, val).fit_percent[0]
     except MemoryError as exc:
         print(f"nfoursid at {n} samples: MemoryError ({exc}); its full SVD of the "
               f"{horizon} x {n} projection allocates an {n} x {n} matrix")
         ref_sys, t_ref, fit_ref = None, float("nan"), float("nan")
     est_small = est[:n_small]
-    ref_small, t_ref_small = timed(lambda: anchor_n4sid(est_small, horizon))
+    ref_small, t_ref_small, c_ref_small = timed(lambda: anchor_n4sid(est_small, horizon))
     fit_ref_small = compare(ref_small, val).fit_percent[0]
 
     rows_small, _ = labrig_rows(est_small, val, horizon)
-    table(f"{n_small} estimation samples (anchor nfoursid N4SID: {t_ref_small:.2f} s, "
-          f"fit {fit_ref_small:.3f} %)", rows_small, t_ref_small, fit_ref_small)
+    table(f"{n_small} estimation samples (anchor nfoursid N4SID: {t_ref_small:.2f} s, cpu "
+          f"{c_ref_small:.2f} s, fit {fit_ref_small:.3f} %)", rows_small, t_ref_small,
+          fit_ref_small)
     rows, iterations = labrig_rows(est, val, horizon)
     if ref_sys is not None:
         table(f"{n} estimation samples (anchor nfoursid N4SID: {t_ref:.2f} s, fit {fit_ref:.3f} %)",
@@ -146,7 +150,8 @@ def main() -> None:
     print(f"pem iterations at {n}: simulation {iterations[0]}, prediction {iterations[1]} "
           f"(after its output-error stage)")
     print(f"14th-order two-input PEM model (prediction focus) from {n} samples: "
-          f"{rows[-1][1]:.1f} s (target < 30 s on two cores)")
+          f"{rows[-1][1]:.1f} s wall, {rows[-1][2]:.1f} s CPU (target < 30 s on two cores); load "
+          f"average now {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -61,37 +61,45 @@ class ModalFilter:
     def spectral_radius(self) -> float:
         return float(np.max(np.abs(self.lam))) if self.lam.size else 0.0
 
-    def _filter_modes(self, g: np.ndarray) -> np.ndarray:
-        """z_l(k) = sum_{i<k} lam_l^(k-1-i) g_l(i) for an (N, nk) complex forcing g."""
-        z = np.empty_like(g, dtype=complex)
+    def _filter_modes(self, g: np.ndarray, z0: np.ndarray) -> np.ndarray:
+        """z_l(k) = lam_l^k z0_l + sum_{i<k} lam_l^(k-1-i) g_l(i) for an (N, nk) complex forcing g
+        (the initial value enters as the filter's initial condition)."""
+        z = np.empty(g.shape, dtype=complex)
         for idx, lam in enumerate(self.lam):
-            z[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], g[:, idx])
+            z[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], g[:, idx], zi=z0[idx:idx + 1])[0]
         return z
 
-    def _powers(self, n: int) -> np.ndarray:
-        """(n, nk) array of lam_l ** k, k = 0..n-1."""
-        k = np.arange(n, dtype=float)[:, None]
-        lam = self.lam.astype(complex)
-        nonzero = lam != 0
-        log_lam = np.log(np.where(nonzero, lam, 1.0))
-        with np.errstate(under="ignore"):
-            out = np.exp(k * log_lam[None, :])
-        out[1:, ~nonzero] = 0.0
-        return out
+    def _real_modes(self, s: np.ndarray, modes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(real, imaginary) parts, each (N, len(modes)), of ``sum_{i<k} lam^(k-1-i) s(i)`` for a
+        real signal ``s`` and each mode: ``q / (1 - lam q) = q (1 - conj(lam) q) / |1 - lam q|^2``,
+        one real second-order recursion ``w`` per pair, then ``Re = w - Re(lam) w(k-1)`` and
+        ``Im = Im(lam) w(k-1)``: real arithmetic only, no complex copy of the signal."""
+        n = s.shape[0]
+        re = np.zeros((modes.size, n))
+        im = np.zeros((modes.size, n))
+        s = np.ascontiguousarray(s, dtype=float)
+        for row, mode in enumerate(modes):
+            lam = self.lam[mode]
+            if lam.imag == 0.0:
+                re[row] = signal.lfilter([0.0, 1.0], [1.0, -lam.real], s)
+                continue
+            w = signal.lfilter([0.0, 1.0], [1.0, -2.0 * lam.real, abs(lam) ** 2], s)
+            re[row] = w
+            re[row, 1:] -= lam.real * w[:-1]
+            im[row, 1:] = lam.imag * w[:-1]
+        return re.T, im.T
 
     def states(self, forcing: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """(N, nx) real states for an (N, nx) forcing f and initial state x0."""
         g = forcing @ self.left.T
-        z = self._filter_modes(g) + self._powers(forcing.shape[0]) * (self.left @ x0)[None, :]
-        return np.real(z @ self.right.T)
+        z = self._filter_modes(g, self.left @ np.asarray(x0, dtype=float))
+        return z.real @ self.right.real.T - z.imag @ self.right.imag.T
 
     def responses(self, s: np.ndarray, block: int | None = None) -> np.ndarray:
         """(ny, N, nx): output ``C x`` for ``x(k+1) = F x(k) + e_m s(k)``, x(0) = 0, per m.
 
         With ``block`` (block-diagonal F only), just the states of that block: (ny, N, size).
         """
-        n = s.shape[0]
-        sc = s.astype(complex)
         if block is None:
             modes = np.arange(self.lam.size)
             cols = slice(None)
@@ -99,26 +107,20 @@ class ModalFilter:
             modes = np.flatnonzero(self.owner == block)
             start, size = self.blocks[block]
             cols = slice(start, start + size)
-        phi = np.empty((n, modes.size), dtype=complex)
-        for idx, mode in enumerate(modes):
-            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -self.lam[mode]], sc)
-        return self._project(phi, modes, cols)
+        return self._project(self._real_modes(s, modes), modes, cols)
 
-    def filtered(self, s: np.ndarray) -> np.ndarray:
-        """(N, nk) complex: ``sum_{i<k} lam_l^(k-1-i) s(i)`` for every kept mode l."""
-        sc = s.astype(complex)
-        phi = np.empty((s.shape[0], self.lam.size), dtype=complex)
-        for idx, lam in enumerate(self.lam):
-            phi[:, idx] = signal.lfilter([0.0, 1.0], [1.0, -lam], sc)
-        return phi
+    def filtered(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(real, imaginary) parts, each (N, nk), of ``sum_{i<k} lam_l^(k-1-i) s(i)`` for every
+        kept mode l."""
+        return self._real_modes(s, np.arange(self.lam.size))
 
-    def forced_responses(self, phi: np.ndarray, V: np.ndarray) -> np.ndarray:
+    def forced_responses(self, phi: tuple[np.ndarray, np.ndarray], V: np.ndarray) -> np.ndarray:
         """(ny, N, q): output ``C x`` for ``x(k+1) = F x(k) + V[:, i] s(k)``, x(0) = 0, per column
         i of the (nx, q) ``V``, where ``phi = self.filtered(s)``."""
         w = self.left @ V  # (nk, q)
         ny = self.c_right.shape[0]
-        out = np.empty((ny, phi.shape[0], V.shape[1]))
-        pr, pi = phi.real, phi.imag
+        pr, pi = phi
+        out = np.empty((ny, pr.shape[0], V.shape[1]))
         for o in range(ny):
             m = self.c_right[o][:, None] * w
             out[o] = pr @ m.real - pi @ m.imag
@@ -126,13 +128,16 @@ class ModalFilter:
 
     def initial_responses(self, n: int) -> np.ndarray:
         """(ny, N, nx): output ``C F^k e_m``, the free response from x(0) = e_m."""
-        return self._project(self._powers(n), np.arange(self.lam.size), slice(None))
+        powers = self._filter_modes(np.zeros((n, self.lam.size), dtype=complex),
+                                    np.ones(self.lam.size, dtype=complex))
+        return self._project((powers.real, powers.imag), np.arange(self.lam.size), slice(None))
 
-    def _project(self, phi: np.ndarray, modes: np.ndarray, cols: slice) -> np.ndarray:
+    def _project(self, phi: tuple[np.ndarray, np.ndarray], modes: np.ndarray,
+                 cols: slice) -> np.ndarray:
         ny = self.c_right.shape[0]
         left = self.left[modes][:, cols]
-        out = np.empty((ny, phi.shape[0], left.shape[1]))
-        pr, pi = phi.real, phi.imag
+        pr, pi = phi
+        out = np.empty((ny, pr.shape[0], left.shape[1]))
         for o in range(ny):
             m = self.c_right[o, modes][:, None] * left
             out[o] = pr @ m.real - pi @ m.imag

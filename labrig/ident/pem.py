@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 from scipy import linalg, optimize
+from scipy.sparse import linalg as sparse_linalg
 
 from labrig.ident._filter import ModalFilter, regress_bdx0, simulate
 from labrig.ident.data import IdData
@@ -711,19 +712,44 @@ def _minimise(u, y, st: _Structure, theta0, *, method, tolerance, max_evaluation
         theta[dep] = theta[src] + offset
         return theta
 
-    def jacobian(t):
-        J = prob.jacobian(full(t))
-        if not dep.size:
-            return J
-        J[:, src] += J[:, dep]
-        return J[:, free]
-
     if method == "auto":
         method = "lm" if y.size * int(free.sum()) < 2_000_000 else "trf-lsmr"
     extra = {"tr_solver": "lsmr"} if method == "trf-lsmr" else {}
+    last = {}
+
+    def transposed_jacobian(t):
+        """(free parameters, residuals) C-ordered; the last one is kept for reuse."""
+        key = t.tobytes()
+        if key not in last:
+            JT = prob.jacobian(full(t)).T
+            if dep.size:
+                JT[src] += JT[dep]
+                JT = JT[free]
+            last.clear()
+            last[key] = JT
+        return last[key]
+
+    def jacobian(t):
+        JT = transposed_jacobian(t)
+        if method != "trf-lsmr":
+            return JT.T
+        # LSMR only needs products: as an operator the tall Jacobian is neither copied nor
+        # converted by scipy, and both products run on its rows
+        return sparse_linalg.LinearOperator(
+            JT.T.shape, matvec=lambda v: JT.T @ v, rmatvec=lambda r: JT @ r,
+            matmat=lambda V: JT.T @ V, rmatmat=lambda R: JT @ R, dtype=float)
+
+    x_scale = "jac"
+    if method != "lm":
+        # trust-region steps scaled by the start's column norms (MINPACK's LM scales itself):
+        # scipy's per-iteration "jac" scaling needs the dense Jacobian and sums its squares
+        # along the columns of a Fortran-ordered copy, which costs as much as a Jacobian here
+        JT0 = transposed_jacobian(theta0[free])
+        norms = np.sqrt(np.einsum("ij,ij->i", JT0, JT0))
+        x_scale = 1.0 / np.where(norms > 0, norms, 1.0)
     sol = optimize.least_squares(
         lambda t: prob.residuals(full(t)), theta0[free], jac=jacobian,
-        method=method.split("-")[0], x_scale="jac",
+        method=method.split("-")[0], x_scale=x_scale,
         ftol=tolerance, xtol=tolerance, gtol=tolerance, max_nfev=max_evaluations, **extra,
     )
     theta = full(sol.x) if prob.cost(full(sol.x)) <= prob.cost(theta0) else theta0
