@@ -24,7 +24,9 @@ The lab's main experiment, as it is run on the real beam:
    excitation and the closed loop passes it as ``S n``, so the ratio of the sensor's spectra
    with the controller on and off (fractional-octave bands) is ``|S|``; its largest value (the
    design keeps it at most 2, +6 dB) is reported next to the design's prediction. Bands average
-   over the modes' narrow peaks, so a peak narrower than a band shows only partly.
+   over the modes' narrow peaks, so a peak narrower than a band shows only partly; on the
+   simulator the exact peak of ``|S|`` on its own linear plant is reported too
+   (:func:`simulator_sensitivity`).
 
 On the simulator the plant is the calibration's ``[plant]`` (``source = "fem"``: the piezo beam
 FEM with modes the identified design model lacks, sensor noise, 16-bit quantisation, amplifier
@@ -164,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             red = analysis.reduction(before, after)
             f_s, s_measured = measured_sensitivity(y, rate, before_window, after_window)
             j_max = int(np.argmax(s_measured))
+            sim_s = simulator_sensitivity(rig, controller_sys)
             u1 = res.actuator(CONTROL_ACTUATOR)
             limits1 = rig.limits_v[rig.actuators.index(CONTROL_ACTUATOR)]
             peak_u1 = float(np.max(np.abs(u1)))
@@ -184,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
             run.metric("measured_sensitivity", s_measured, "1")
             run.metric("measured_max_sensitivity", s_measured[j_max], "1")
             run.metric("measured_max_sensitivity_hz", f_s[j_max], "Hz")
+            if sim_s is not None:
+                run.metric("simulator_max_sensitivity", sim_s[1], "1")
+                run.metric("simulator_max_sensitivity_hz", sim_s[0], "Hz")
             predicted = _design_metric(source, "predicted_reduction_percent")
             predicted_max_s = _design_metric(source, "max_sensitivity")
             if predicted is not None:
@@ -213,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{f_s[0]:.0f}-{f_s[-1]:.0f} Hz): max |S| = {s_measured[j_max]:.2f} "
           f"({20 * np.log10(s_measured[j_max]):+.1f} dB) at {f_s[j_max]:.0f} Hz"
           f"{predicted_s_text}")
+    if sim_s is not None:
+        print(f"  the simulator's linear plant (FEM and front end, ZOH, one sample of latency) "
+              f"with this controller: max |S| = {sim_s[1]:.2f} at {sim_s[0]:.1f} Hz")
     print(f"  {CONTROL_ACTUATOR} peak {peak_u1:.2f} V within limits [{limits1[0]:g}, "
           f"{limits1[1]:g}] V; clamped samples: "
           + ", ".join(f"{k} {v}" for k, v in res.clamped.items()))
@@ -250,6 +259,21 @@ def measured_sensitivity(y: np.ndarray, rate_hz: float, before_s: tuple[float, f
     segment_s = min(1.0, min(p.size for p in parts) / rate_hz / 4)
     return analysis.spectrum_ratio(*parts, rate_hz, segment_s=segment_s,
                                    band_hz=(max(2.0, 1.0 / segment_s), 0.45 * rate_hz))
+
+
+def simulator_sensitivity(rig: Rig, controller: object) -> tuple[float, float] | None:
+    """``(frequency_hz, |S|)`` at the peak of the sensitivity of the loop on the simulator's own
+    linear plant (``rig.measured_plant``: the FEM with the sensor front end), sampled as the loop
+    runs it (zero-order hold, one sample of latency); ``None`` on hardware. Example:
+    ``simulator_sensitivity(rig, K)`` gives ``(9.7, 1.76)``."""
+    plant = rig.measured_plant
+    if plant is None:
+        return None
+    rate = 1.0 / float(controller.dt)
+    f = np.geomspace(0.05, 0.49 * rate, 8000)
+    s = np.abs(analysis.loop_sensitivity(plant, controller, f, latency_samples=1))
+    j = int(np.argmax(s))
+    return float(f[j]), float(s[j])
 
 
 def load_controller(source: str | Path) -> object:

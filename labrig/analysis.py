@@ -164,6 +164,52 @@ def spectrum_ratio(
     return np.array(centres), np.array(ratios)
 
 
+def loop_sensitivity(
+    plant: control.StateSpace,
+    controller: control.StateSpace,
+    frequencies_hz: np.ndarray,
+    latency_samples: int = 1,
+    sign: float = 1.0,
+) -> np.ndarray:
+    """Sensitivity ``S = 1 / (1 - sign z^-latency G K)`` of a sampled SISO loop, shape (freqs,).
+
+    ``controller`` K is discrete (``dt`` > 0), one input (the measurement) and one output (the
+    command); ``plant`` G maps that command (the input named like K's output) to that measurement
+    (the output named like K's input); other inputs and outputs are ignored. A continuous plant
+    is sampled with a zero-order hold at K's ``dt`` (the DAC's hold), a discrete one must have
+    K's ``dt``. ``u = sign K y`` with ``latency_samples`` samples between reading and writing
+    (``sign = +1``: the commands are added, as :class:`labrig.controllers.StateSpaceController`
+    does). ``|S|`` is the factor by which the closed loop scales a disturbance at the sensor.
+
+    Example::
+
+        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["u"], outputs=["y"])
+        >>> K = control.ss([], [], [], [[-0.5]], 1e-3, inputs=["y"], outputs=["u"])
+        >>> round(float(abs(loop_sensitivity(G, K, np.array([1e-3]))[0])), 4)  # 1 / (1 + 0.5)
+        0.6667
+    """
+    if not (controller.isdtime(strict=True) and controller.ninputs == controller.noutputs == 1):
+        raise ValueError("controller must be a discrete SISO control.StateSpace (dt > 0)")
+    if not (isinstance(latency_samples, int | np.integer) and latency_samples >= 0):
+        raise ValueError(f"latency_samples must be a non-negative integer, got {latency_samples!r}")
+    dt = float(controller.dt)
+    i = _index(plant.input_labels, controller.output_labels[0], "input")
+    o = _index(plant.output_labels, controller.input_labels[0], "output")
+    g = control.ss(plant.A, np.asarray(plant.B)[:, [i]], np.asarray(plant.C)[[o]],
+                   np.asarray(plant.D)[[o]][:, [i]], plant.dt)
+    if g.isctime(strict=True):
+        g = control.c2d(g, dt, "zoh")
+    elif not np.isclose(float(g.dt), dt):
+        raise ValueError(f"plant dt {g.dt} differs from the controller's {dt}")
+    w = 2 * np.pi * np.asarray(frequencies_hz, dtype=float)
+    if w.ndim != 1 or np.any(w < 0) or np.any(w * dt > np.pi):
+        raise ValueError("frequencies_hz must be 1-D, from 0 to the Nyquist frequency")
+    gf = control.frequency_response(g, w, squeeze=False).complex[0, 0]
+    kf = control.frequency_response(controller, w, squeeze=False).complex[0, 0]
+    delay = np.exp(-1j * w * dt * latency_samples)
+    return 1.0 / (1.0 - sign * delay * gf * kf)
+
+
 def bode_data(
     sys: control.StateSpace | control.TransferFunction,
     frequencies_hz: np.ndarray,

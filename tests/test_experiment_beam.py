@@ -118,6 +118,7 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert np.max(s_measured) <= 2.0
         assert metrics["measured_max_sensitivity"].value == pytest.approx(np.max(s_measured))
         assert metrics["predicted_max_sensitivity"].value == pytest.approx(predicted_max_s)
+        assert metrics["simulator_max_sensitivity"].value <= 2.0
         # the notch: the band holding 80 Hz is the deepest, far below the rest
         assert abs(f_s[np.argmin(s_measured)] - 80.0) < 10.0
         assert np.min(s_measured) < 0.1 < np.median(s_measured)
@@ -238,6 +239,11 @@ def test_predicted_sensitivity_matches_a_time_domain_simulation(fem_beam):
     a_open, _ = analysis.amplitude_at(y_open, rate, 80.0, 2.0)
     a_closed, _ = analysis.amplitude_at(y_closed, rate, 80.0, 2.0)
     assert a_closed / a_open == pytest.approx(pred.sensitivity_80, rel=1e-3)
+    # labrig.analysis.loop_sensitivity (from the continuous plant, ZOH inside) agrees
+    s80 = analysis.loop_sensitivity(G, control.ss(Kd.A, Kd.B, Kd.C, Kd.D, Kd.dt,
+                                                  inputs=["sensor"], outputs=["act1"]),
+                                    np.array([80.0]))
+    assert abs(s80[0]) == pytest.approx(a_closed / a_open, rel=1e-3)
 
 
 def test_fade_in_and_load_controller_of_a_model_file(tmp_path):
