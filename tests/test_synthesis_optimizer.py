@@ -63,6 +63,41 @@ def test_analytic_optimum_and_result_fields():
         assert all(b <= a * (1 + 1e-12) for a, b in steps)
 
 
+def test_hard_constraint_moves_the_optimum_to_its_boundary():
+    """With the constraint ||2 k|| <= 1 (a static constraint plant z = 2 u, y = w) the optimum of
+    sqrt(1 + k^2) / (1 - k) over |k| <= 1/2 is k = -1/2, gamma = sqrt(1.25) / 1.5."""
+    P = _first_order_plant()
+    Pc = control.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), [[0.0, 2.0], [1.0, 0.0]])
+    res = hinfstruct(P, StaticGain(1, 1), 1, 1, starts=2, seed=0, workers=1, constraint=Pc)
+    assert res.values()["K"][0, 0] == pytest.approx(-0.5, abs=1e-5)
+    assert res.gamma == pytest.approx(np.sqrt(1.25) / 1.5, rel=1e-5)
+    assert res.constraint_norm == pytest.approx(1.0, abs=1e-5)
+    # an inactive constraint leaves the unconstrained optimum k = -1
+    loose = control.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)),
+                       [[0.0, 0.5], [1.0, 0.0]])
+    res = hinfstruct(P, StaticGain(1, 1), 1, 1, starts=1, seed=0, workers=1, constraint=loose)
+    assert res.gamma == pytest.approx(np.sqrt(0.5), rel=1e-6)
+    assert res.constraint_norm == pytest.approx(0.5, rel=1e-3)
+    # the penalised objective's gradient where the constraint is violated
+    obj = Objective(split_plant(P, 1, 1), StaticGain(1, 1), Options(), split_plant(Pc, 1, 1))
+    f, g = obj.hinf(np.array([-0.8]))
+    h = 1e-6
+    fd = (obj.hinf(np.array([-0.8 + h]))[0] - obj.hinf(np.array([-0.8 - h]))[0]) / (2 * h)
+    assert f == pytest.approx(np.sqrt(1.64) / 1.8 + 100 * 0.6, rel=1e-9)
+    assert g[0] == pytest.approx(fd, rel=1e-5)
+    with pytest.raises(ValueError, match="sampling period"):
+        hinfstruct(P, StaticGain(1, 1), 1, 1, workers=1, constraint=control.c2d(P, 0.1))
+
+
+def test_without_the_default_start():
+    P = _first_order_plant()
+    res = hinfstruct(P, StaticGain(1, 1), 1, 1, starts=0, initial=[np.array([-0.9])], workers=1,
+                     default_start=False)
+    assert [s.origin for s in res.info] == ["initial"]
+    with pytest.raises(ValueError, match="default_start=False"):
+        hinfstruct(P, StaticGain(1, 1), 1, 1, starts=0, workers=1, default_start=False)
+
+
 def test_initial_controller_is_a_start():
     P = _first_order_plant()
     res = hinfstruct(P, StaticGain(1, 1), 1, 1, starts=0, initial=[np.array([-0.9])], workers=1)

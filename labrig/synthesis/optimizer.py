@@ -96,7 +96,8 @@ class Options:
     abscissa still goes on; starting the H-infinity phase away from the stability boundary finds
     better local minima), ``sample_radii`` the gradient-sampling radii (relative to
     ``max(1, |theta|)``), ``peak_rtol`` how close to gamma a second peak or singular value must be
-    to contribute a subgradient, ``norm_tol`` the tolerance passed to :func:`hinfnorm`.
+    to contribute a subgradient, ``norm_tol`` the tolerance passed to :func:`hinfnorm`,
+    ``constraint_penalty`` the weight ``mu`` of a violated constraint (see :func:`hinfstruct`).
     """
 
     max_iterations: int = 1000
@@ -107,6 +108,7 @@ class Options:
     sampling_iterations: int = 10
     peak_rtol: float = 1e-4
     norm_tol: float = 1e-10
+    constraint_penalty: float = 100.0
 
 
 @dataclass
@@ -130,8 +132,9 @@ class StartInfo:
 class HinfstructResult:
     """Result of :func:`hinfstruct`: the tuned ``controller`` (``control.StateSpace``, inputs the
     measurements, outputs the controls), its ``params``, the closed-loop H-infinity norm ``gamma``
-    recomputed with :func:`hinfnorm` at ``omega_peak`` (rad/s), the ``structure`` tuned and one
-    :class:`StartInfo` per start in ``info``."""
+    recomputed with :func:`hinfnorm` at ``omega_peak`` (rad/s), the ``structure`` tuned, one
+    :class:`StartInfo` per start in ``info`` (their ``gamma`` includes a constraint's penalty)
+    and, with a constraint, its closed-loop norm ``constraint_norm`` (at most 1 when met)."""
 
     controller: control.StateSpace
     params: np.ndarray
@@ -139,6 +142,7 @@ class HinfstructResult:
     omega_peak: float
     structure: Tunable
     info: list[StartInfo] = field(default_factory=list)
+    constraint_norm: float = float("nan")
 
     @property
     def best_start(self) -> StartInfo:
@@ -254,7 +258,13 @@ class Objective:
         -2.0
     """
 
-    def __init__(self, parts: PlantParts, controller: Tunable, options: Options | None = None):
+    def __init__(
+        self,
+        parts: PlantParts,
+        controller: Tunable,
+        options: Options | None = None,
+        constraint: PlantParts | None = None,
+    ):
         self.parts = parts
         self.controller = controller
         self.options = options or Options()
@@ -264,6 +274,12 @@ class Objective:
         self.peaks: list[float] = []
         self.active_omegas: list[float] = []
         self.evaluations = 0
+        # the hard constraint ||F_l(P_c, K)|| <= 1, as the exact penalty mu max(0, norm - 1)
+        self.constraint_net = (
+            None if constraint is None else Interconnection(constraint, controller.n_states)
+        )
+        self.constraint_hint: float | None = None
+        self.constraint_omega: float | None = None
 
     def close(self, theta: np.ndarray) -> ClosedLoop | None:
         """The closed loop at ``theta``; None when it is not well posed or not finite (a line
@@ -352,9 +368,62 @@ class Objective:
         T, factor = cl.response(omega)
         U, S, Vh = np.linalg.svd(T)
         g = self._theta_gradient(theta, cl.hinf_gradient(factor, U[:, 0], Vh[0].conj()))
+        if self.constraint_net is not None:
+            excess, gc = self.constraint_excess(theta, cl.Kt)
+            if not np.isfinite(excess):
+                return np.inf, np.zeros(theta.size)
+            if excess > 0.0:
+                gamma += self.options.constraint_penalty * excess
+                g = g + self.options.constraint_penalty * gc
         if not np.all(np.isfinite(g)):
             return np.inf, np.zeros(theta.size)
         return gamma, g
+
+    def constraint_excess(
+        self, theta: np.ndarray, Kt: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray]:
+        """``||F_l(P_c, K)||_inf - 1`` of the constraint plant and its gradient (a.e.); inf when
+        that loop is unstable or not well posed. Its peak frequency is kept in
+        ``constraint_omega`` (and warm-starts the next evaluation)."""
+        if self.constraint_net is None:
+            raise ValueError("this objective has no constraint")
+        if Kt is None:
+            Kt = controller_gain(*self.controller.matrices(theta))
+        try:
+            cl = self.constraint_net.close(Kt)
+        except ValueError:
+            return np.inf, np.zeros(theta.size)
+        if not np.all(np.isfinite(cl.Acl)):
+            return np.inf, np.zeros(theta.size)
+        fr = FrequencyResponse.from_arrays(cl.Acl, cl.Bcl, cl.Ccl, cl.Dcl, self.parts.dt)
+        if self._unstable(fr):
+            return np.inf, np.zeros(theta.size)
+        hint = self.constraint_hint
+        if self.discrete and hint is not None:
+            hint = [hint, np.pi / self.parts.dt]
+        level, omega = _hinfnorm(fr, self.options.norm_tol, hint)
+        if np.isfinite(omega) and omega > 0:
+            self.constraint_hint = omega
+        self.constraint_omega = omega
+        T, factor = cl.response(omega)
+        U, _, Vh = np.linalg.svd(T)
+        g = self._theta_gradient(theta, cl.hinf_gradient(factor, U[:, 0], Vh[0].conj()))
+        return level - 1.0, g
+
+    def _with_constraint(self, theta: np.ndarray, grads: list[np.ndarray]) -> list[np.ndarray]:
+        """Subgradients of the penalised objective from those of the norm: shifted by the
+        constraint's penalised gradient where it is violated, both sets where it is active."""
+        if self.constraint_net is None or not grads:
+            return grads
+        excess, gc = self.constraint_excess(theta)
+        if not np.isfinite(excess):
+            return []
+        shifted = [g + self.options.constraint_penalty * gc for g in grads]
+        if excess > self.options.peak_rtol:
+            return shifted
+        if excess >= -self.options.peak_rtol:
+            return grads + shifted
+        return grads
 
     def _remember_peak(self, omega: float) -> None:
         for w in self.peaks:
@@ -385,7 +454,15 @@ class Objective:
                 best = (S[0], factor, U[:, 0], Vh[0].conj())
         if best is None:
             return None
-        return self._theta_gradient(theta, cl.hinf_gradient(best[1], best[2], best[3]))
+        g = self._theta_gradient(theta, cl.hinf_gradient(best[1], best[2], best[3]))
+        if self.constraint_net is not None and self.constraint_omega is not None:
+            cc = self.constraint_net.close(cl.Kt)
+            T, factor = cc.response(self.constraint_omega)
+            U, S, Vh = np.linalg.svd(T)
+            if S[0] > 1.0:
+                gc = self._theta_gradient(theta, cc.hinf_gradient(factor, U[:, 0], Vh[0].conj()))
+                g = g + self.options.constraint_penalty * gc
+        return g
 
     def subgradients(self, theta: np.ndarray) -> list[np.ndarray]:
         """Gradients of every peak within ``peak_rtol`` of gamma (each remembered peak frequency is
@@ -414,7 +491,7 @@ class Objective:
             if level >= gamma * (1.0 - self.options.peak_rtol):
                 grads += self._peak_gradients(cl, theta, float(np.exp(res.x)), gamma)
                 self.active_omegas.append(float(np.exp(res.x)))
-        return grads
+        return self._with_constraint(theta, grads)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -592,6 +669,7 @@ class _Problem:
     parts: PlantParts
     controller: Tunable
     options: Options
+    constraint: PlantParts | None = None
 
 
 def _run_start(
@@ -600,7 +678,7 @@ def _run_start(
     """One start: stabilise, then BFGS on the H-infinity norm, then gradient sampling."""
     t0 = time.perf_counter()
     opts = problem.options
-    obj = Objective(problem.parts, problem.controller, opts)
+    obj = Objective(problem.parts, problem.controller, opts, problem.constraint)
     rng = np.random.default_rng(seed)
     stab_log, hinf_log, gs_log = _RunLog(), _RunLog(), _RunLog()
     # Re s < -margin maps to |z| < exp(-margin dt) in discrete time.
@@ -691,6 +769,8 @@ def hinfstruct(
     initial: np.ndarray | Sequence[np.ndarray] | None = None,
     workers: int | None = None,
     options: Options | None = None,
+    constraint: control.StateSpace | None = None,
+    default_start: bool = True,
 ) -> HinfstructResult:
     """Tune ``controller`` to minimise the H-infinity norm of the lower LFT of P with it.
 
@@ -701,7 +781,18 @@ def hinfstruct(
     random ones from a generator seeded by ``seed`` (the same seed gives the same result whatever
     the executor). Starts run on ``executor`` (any ``concurrent.futures.Executor``, e.g. Dask's
     ``client.get_executor()``); by default a ``ProcessPoolExecutor`` with ``workers`` processes
-    (all cores), or in this process when ``workers=1``.
+    (all cores), or in this process when ``workers=1``. ``default_start=False`` leaves the
+    default start out when ``initial`` (or ``starts``) gives better ones.
+
+    ``constraint``: a second generalised plant (the same ``nmeas`` and ``ncon``, sampling period
+    and unstable dynamics), closed by the same controller, whose closed-loop norm must stay at most
+    1: a hard requirement next to the minimised norm, such as a weighted sensitivity for a
+    stability margin (the "hard goals" of MATLAB's ``systune``). It is imposed by the exact
+    penalty ``gamma + mu max(0, ||F_l(P_c, K)|| - 1)`` with ``mu = options.constraint_penalty``
+    (exact when ``mu`` exceeds the constraint's Lagrange multiplier; Burke 1991, "An exact
+    penalization viewpoint of constrained optimization"); the penalised function is as nonsmooth
+    as the norm and is minimised the same way. ``constraint_norm`` of the result says whether it
+    is met.
 
     Raises :class:`NoStabilizingControllerError` when no start stabilises the loop.
 
@@ -720,8 +811,19 @@ def hinfstruct(
         )
     if int(starts) < 0:
         raise ValueError(f"starts must be >= 0, got {starts!r}")
-    problem = _Problem(parts, controller, options or Options())
+    cparts = None
+    if constraint is not None:
+        cparts = split_plant(constraint, nmeas, ncon)
+        if cparts.dt != parts.dt:
+            raise ValueError(
+                f"constraint has sampling period {cparts.dt}, the plant {parts.dt}: they must agree"
+            )
+    problem = _Problem(parts, controller, options or Options(), cparts)
     points = _starting_points(controller, int(starts), seed, _as_initial(controller, initial))
+    if not default_start:
+        points = [pt for pt in points if pt[0] != "default"]
+        if not points:
+            raise ValueError("default_start=False needs initial controllers or random starts")
     jobs = [(problem, i, origin, theta, s) for i, (origin, theta, s) in enumerate(points)]
     infos = _run_all(jobs, executor, workers)
     good = [s for s in infos if np.isfinite(s.gamma)]
@@ -735,6 +837,10 @@ def hinfstruct(
     K = control.ss(A, B, C, D, parts.dt, inputs=y_labels, outputs=u_labels, name="K")
     cl = Interconnection(parts, controller.n_states).close(controller_gain(A, B, C, D))
     gamma, omega = _hinfnorm(cl.statespace(), 1e-8)
+    constraint_norm = float("nan")
+    if cparts is not None:
+        closed = Interconnection(cparts, controller.n_states).close(controller_gain(A, B, C, D))
+        constraint_norm = _hinfnorm(closed.statespace(), 1e-8)[0]
     return HinfstructResult(
         controller=K,
         params=best.params,
@@ -742,6 +848,7 @@ def hinfstruct(
         omega_peak=float(omega),
         structure=controller,
         info=sorted(infos, key=lambda s: s.index),
+        constraint_norm=constraint_norm,
     )
 
 
