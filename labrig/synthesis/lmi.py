@@ -28,9 +28,12 @@ Numerics:
   level is kept. ``tol`` of the result is the relative spread of the last passes' levels plus the
   solver's tolerance: an accuracy estimate, not a certificate.
 
-Cost: the KKT systems of the three PSD cones grow like ``n^6``; 30 states take a few seconds, 48
-states (the plate's design plant) many minutes, which is why :func:`hinfsyn_reference` uses this
-route only up to ``LMI_MAX_STATES`` states.
+Accuracy and cost: on the shipped beam FEM with the lab's weights (regular, lightly damped, 13
+states) the first solve is 5 % high and the second agrees with the exact Riccati bisection to
+1e-6; on COMPleib's singular AC7 the passes stay 3e-3 high. The KKT systems of the three PSD
+cones grow like ``n^6``: one solve takes about 1.5 s at 13 states, 3-5 s at 19, 28 s at 29 and more
+than 10 minutes at 48 (the plate's design plant, measured on a loaded two-core machine), which is
+why :func:`hinfsyn_reference` uses this route only up to ``LMI_MAX_STATES`` states.
 
 Example::
 
@@ -54,11 +57,14 @@ import scipy.linalg
 
 from labrig.synthesis.lft import PlantParts
 
-LMI_MAX_STATES = 30
+LMI_MAX_STATES = 20
 """Largest plant order :func:`~labrig.synthesis.reference.hinfsyn_reference` solves by LMIs."""
 
 SOLVER_TOL = 1e-8
 """Clarabel's feasibility and relative gap tolerance used here."""
+
+AGREE = 1e-6
+"""Two consecutive passes whose levels agree to this relative difference end the passes."""
 
 
 @dataclass(frozen=True)
@@ -170,11 +176,12 @@ def _factor(M: np.ndarray) -> np.ndarray:
     return V * np.sqrt(w)[None, :]
 
 
-def lmi_bound(parts: PlantParts, passes: int = 3) -> LmiBound:
+def lmi_bound(parts: PlantParts, passes: int = 4) -> LmiBound:
     """Minimum level of the Gahinet-Apkarian LMIs of a continuous plant (see the module docstring).
 
     ``parts``: :class:`~labrig.synthesis.lft.PlantParts` (any D12, D21; D22 plays no role);
-    ``passes``: number of re-centred solves (1: a single solve). Raises ``ValueError`` for a
+    ``passes``: the most solves (1: a single solve; they stop when two consecutive levels agree
+    to ``AGREE``). Raises ``ValueError`` for a
     discrete plant and ``RuntimeError`` when the solver fails.
 
     Example::
@@ -206,6 +213,8 @@ def lmi_bound(parts: PlantParts, passes: int = 3) -> LmiBound:
         levels.append(g)
         if best is None or g < best[0]:
             best = (g, R, S)
+        if len(levels) > 1 and abs(levels[-1] - levels[-2]) <= AGREE * abs(levels[-1]):
+            break
         TR, TS = _factor(R), _factor(S)
     gamma, R, S = best  # type: ignore[misc] - the first pass either succeeded or raised
     spread = (max(levels[-2:]) - min(levels[-2:])) / gamma if len(levels) > 1 else 0.0
