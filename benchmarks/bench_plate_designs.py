@@ -1,90 +1,107 @@
-"""Benchmark: tuning the lab's decentralized and distributed laws on the 5 x 5 plate.
+"""Benchmark: tuning the lab's four plate laws as ``labrig run plate-controllers`` does.
 
-Plant: the FEM plate of ``labrig.models.plate`` (default lab geometry, a 12 x 12 mesh, the lowest
-8 modes, 1 % damping), inputs act01..act25 and a disturbance force ``f`` near the free corner,
-outputs sen01..sen25. Design (as in the lab): the disturbance ``f`` is the exogenous input, the
-performance output is ``Wp = 512 (s+1)^3/(s+8)^3`` on the centre sensor sen13, the 25 actuators are
-the controls and the 25 sensors the measurements. Laws, ``k(s) = p s / (s + fc)``:
+Plant and design are the experiment's (``experiments/plate_controllers.py``): the plate FEM of
+``calibrations/plate.toml`` reduced to ``DESIGN_MODES`` modes, sampled at the rig's 2 kHz with the
+zero-order hold and one sample of latency, the generalised plant with ``Wp = 512 (s+1)^3/(s+8)^3``
+on the centre sensor sen13, the disturbance on act07, the effort penalty and the sensor noise;
+each law is the Tustin discretisation of ``u_i = -p_i s/(s+fc_i) y_i`` (decentralized) or
+``u_i = -s/(s+fc_i) (p1_i y_i + p2_i sum_{j in E(i)} y_j)`` (distributed), uniform or relaxed,
+under the hard requirement that the sampled loop's modulus margin is at least
+``MODULUS_MARGIN``; starts as in the experiment (uniform laws: default start / the decentralized
+uniform optimum; relaxed laws: default start and the uniform optimum, in parallel).
 
-- decentralized uniform / relaxed: ``u_i = -p_i s/(s+fc_i) y_i``;
-- distributed uniform / relaxed: ``u_i = -p_i1 k_i(s) y_i - sum_{j in E(i)} p_i2 k_i(s) y_j`` on
-  the 4-neighbour grid.
-
-Each relaxed design also starts from its tuned uniform law (``from_uniform``).
-
-Prints the run time, gamma and its ratio to the open-loop norm for each law, and the time as a
-multiple of an anchor measured in the same run: 100 SLICOT AB13DD evaluations of the open-loop
-w -> z. Run: ``python benchmarks/bench_plate_designs.py [starts]`` (default 2 random starts).
+Prints, per law: tuned parameters, gamma, gamma over the open-loop norm, the modulus margin
+reached, wall and CPU time (this process and its workers), and the wall time as a multiple of an
+anchor measured in the same run: 100 SLICOT AB13DD evaluations (``control.linfnorm``) of the
+open-loop ``w -> z`` of the same sampled plant. Run: ``python benchmarks/bench_plate_designs.py
+[workers]`` (default 2).
 """
 
 from __future__ import annotations
 
+import importlib.util
+import resource
 import sys
 import time
+import tomllib
+from pathlib import Path
 
 import control
+import numpy as np
 
-from labrig.models.plate import plate
-from labrig.synthesis import (
-    Decentralized,
-    Distributed,
-    LocalBlock,
-    augmented_plant,
-    grid_graph,
-    hinfnorm,
-    hinfstruct,
-    performance_weight,
-)
+from labrig.calibration import find_calibration, load_calibration
+from labrig.models import plant_from_calibration
+from labrig.synthesis import augmented_plant, hinfstruct, lft, performance_weight
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def main(starts: int) -> None:
+def _experiment():
+    spec = importlib.util.spec_from_file_location(
+        "plate_controllers", ROOT / "experiments" / "plate_controllers.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _cpu_s() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def main(workers: int) -> None:
+    pc = _experiment()
+    cal = load_calibration(find_calibration("plate"))
+    with open(cal.path, "rb") as f:
+        plant_table = dict(tomllib.load(f).get("plant", {}))
+    dt = 1.0 / cal.sample_rate_hz
+    table = dict(plant_table, reduction=dict(plant_table.get("reduction") or {},
+                                             n_modes=pc.DESIGN_MODES))
     t0 = time.perf_counter()
-    G = plate(n_x=12, n_y=12).state_space(8, forces={"f": (0.30, 0.34)})
-    print(f"plate model: {G.nstates} states, {G.ninputs} inputs, {G.noutputs} outputs "
+    G = plant_from_calibration(table, cal.path)
+    G = control.ss(G.A, G.B, G.C, G.D, inputs=pc.ACTUATORS, outputs=pc.SENSORS)
+    Gz = pc._discrete_with_latency(G, dt)
+    aug = augmented_plant(Gz, pc.ACTUATORS, pc.SENSORS,
+                          {pc.CENTRE: control.c2d(performance_weight(), dt, "tustin")},
+                          disturbances=[pc.DISTURBANCE],
+                          control_penalty={a: pc.RHO for a in pc.ACTUATORS}, noise=pc.NOISE_V)
+    P, nmeas, ncon = aug.P, aug.nmeas, aug.ncon
+    margin_plant = pc._sensitivity_plant(Gz, pc.MODULUS_MARGIN)
+    print(f"plate design model: {G.nstates} states ({pc.DESIGN_MODES} modes), sampled at "
+          f"{1 / dt:g} Hz; generalised plant {P.nstates} states "
           f"({time.perf_counter() - t0:.1f} s to build)")
-    actuators = [f"act{i:02d}" for i in range(1, 26)]
-    sensors = [f"sen{i:02d}" for i in range(1, 26)]
-    aug = augmented_plant(
-        G, controls=actuators, measurements=sensors, disturbances=["f"],
-        performance={"sen13": performance_weight()},
-    )
-    open_loop = aug.P[: aug.P.noutputs - aug.nmeas, : aug.P.ninputs - aug.ncon]
-    gamma_ol = hinfnorm(open_loop)[0]
+    zero = control.ss(np.zeros((0, 0)), np.zeros((0, nmeas)), np.zeros((ncon, 0)),
+                      np.zeros((ncon, nmeas)), dt)
+    open_loop = lft(P, zero, nmeas, ncon)
+    gamma_ol = pc._norm(open_loop)
     t0 = time.perf_counter()
     for _ in range(100):
         control.linfnorm(open_loop)
     anchor = time.perf_counter() - t0
-    fc = (5.0, 200.0)  # rad/s, around the first modes (3.6 .. 31 Hz)
-    laws = {
-        "decentralized uniform": Decentralized(LocalBlock(fc_range_rad_s=fc, gain_scale=0.1), 25),
-        "decentralized relaxed": Decentralized(
-            LocalBlock(fc_range_rad_s=fc, gain_scale=0.1), 25, uniform=False
-        ),
-        "distributed uniform": Distributed(
-            grid_graph(5, 5), kernel=LocalBlock(fc_range_rad_s=fc, with_gain=False),
-            gain_scale=0.1,
-        ),
-        "distributed relaxed": Distributed(
-            grid_graph(5, 5), kernel=LocalBlock(fc_range_rad_s=fc, with_gain=False),
-            gain_scale=0.1, uniform=False,
-        ),
-    }
+    structures = pc._structures(dt)
     print(f"open-loop gamma {gamma_ol:.5g}; anchor (100 x AB13DD on w -> z): {anchor:.3f} s; "
-          f"{starts} random starts + default start")
-    print(f"{'law':24s} {'params':>6s} {'gamma':>10s} {'gamma/open':>10s} {'time s':>8s} "
-          f"{'time/anchor':>11s}")
-    uniform = {}
-    for name, law in laws.items():
-        kind = name.split()[0]
-        # a relaxed design also starts from the tuned uniform law of the same kind
-        initial = [law.from_uniform(uniform[kind])] if kind in uniform else None
-        t0 = time.perf_counter()
-        res = hinfstruct(aug.P, law, aug.nmeas, aug.ncon, starts=starts, seed=0, initial=initial)
-        if law.uniform:
-            uniform[kind] = res.params
-        elapsed = time.perf_counter() - t0
-        print(f"{name:24s} {law.n_params:6d} {res.gamma:10.5g} {res.gamma / gamma_ol:10.4f} "
-              f"{elapsed:8.2f} {elapsed / anchor:11.1f}", flush=True)
+          f"{workers} worker processes")
+    print(f"{'law':24s} {'params':>6s} {'gamma':>9s} {'/open':>7s} {'margin':>7s} "
+          f"{'wall s':>7s} {'CPU s':>7s} {'wall/anchor':>11s}")
+    results: dict = {}
+    total_wall, cpu0 = time.perf_counter(), _cpu_s()
+    with pc.single_threaded_blas():
+        for name in pc.LAWS:
+            initial, default = pc._starts(name, results)
+            t0, c0 = time.perf_counter(), _cpu_s()
+            res = hinfstruct(P, structures[name], nmeas, ncon, starts=pc.STARTS, seed=20240612,
+                             initial=initial, default_start=default, workers=workers,
+                             options=pc.design_options(), constraint=margin_plant)
+            results[name] = res
+            wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+            margin = pc.MODULUS_MARGIN / res.constraint_norm
+            print(f"{name:24s} {structures[name].n_params:6d} {res.gamma:9.5g} "
+                  f"{res.gamma / gamma_ol:7.4f} {margin:7.3f} {wall:7.1f} {cpu:7.1f} "
+                  f"{wall / anchor:11.1f}", flush=True)
+    wall = time.perf_counter() - total_wall
+    print(f"all four laws: {wall:.1f} s wall, {_cpu_s() - cpu0:.1f} s CPU "
+          f"({wall / anchor:.1f} anchors)")
 
 
 if __name__ == "__main__":

@@ -13,39 +13,61 @@ HIFOO approach) on the generalised plant below; a relaxed law starts from its un
 point of the relaxed parameter space), so it can only improve on it, and the distributed uniform
 law starts from the decentralized uniform one with ``p2 = 0``.
 
-Generalised plant ``P`` (inputs ``[w; u]``, outputs ``[z; y]``), ``labrig.synthesis.
-augmented_plant`` on the design model ``G_d(s) = G(s) D(s)``:
+The design is done in discrete time, on the loop the rig runs: ``labrig.loop`` reads the sensors
+at sample k, computes the command and writes it at tick k + 1 (one sample of latency), the DAQ
+holds it (zero-order hold), and each law runs as its Tustin discretisation at the loop rate
+(``labrig.synthesis.structures.Sampled``, the same map as ``control.c2d(K, dt, "tustin")``). So
+the optimizer's stability test is the sampled loop's, and the tuned laws are stable there by
+construction (an earlier design on a continuous plant with a Pade approximation of the latency
+gave a relaxed law with a sampled spectral radius of 1.00006: the approximation is exact only well
+below Nyquist, and each sensor sees its own actuator through the static strain coupling
+``D_ii ~ 0.19 V/V``, so with a sample of delay a high-frequency loop gain ``p D_ii`` near 1 is
+just what the continuous design could not see).
+
+Generalised plant ``P`` (inputs ``[w; u]``, outputs ``[z; y]``, sampling period ``1/rate``),
+``labrig.synthesis.augmented_plant`` on the sampled design model ``G_z``:
 
 - ``G``: the plate FEM of the calibration (``[plant.*]`` tables), its first ``DESIGN_MODES`` modes
   with the static correction; the simulated rig runs the same FEM with all of its modes
-  (``[plant.reduction] n_modes``), so the higher modes are spillover the design does not see;
-- ``D(s)``: a first-order Pade approximation of the loop's latency on every actuator, ``1.5``
-  samples (one sample of computation, as ``labrig.loop`` has, plus half a sample of zero-order
-  hold). It matters: each sensor sees its own actuator through the static strain coupling
-  (``D_ii ~ 0.19 V/V``), and with one sample of delay a high-frequency loop gain ``p D_ii`` above 1
-  is unstable; without ``D(s)`` the optimizer would pick exactly such gains;
+  (``[plant.reduction] n_modes``), so the higher modes are spillover the design does not see (the
+  sampled loop is also checked with the rig's own model, and a law unstable there is not run);
+- ``G_z``: G with the exact zero-order hold at the loop rate and one sample of delay on every
+  input;
 - ``w``: the disturbance voltage on patch ``DISTURBANCE`` (added to that patch's command, as the
   rig's excitation is) and sensor noise ``NOISE_V`` times a unit signal on each of the 25 sensors
   (it bounds the controller's gain where the plant has nothing to control, and makes the
   full-order problem regular);
-- ``z``: ``Wp(s) y_13`` with the lab's ``Wp = 512 (s+1)^3/(s+8)^3`` (about 430 over the plate's
-  modes, 1 at DC) on the centre sensor, and ``RHO u_i`` on each of the 25 commands: the effort
-  penalty that keeps the voltages for the reference pulse well inside the rig's +-50 V swing
-  (limits -50..150 V); its value was chosen by checking the table's peak voltage;
+- ``z``: ``Wp y_13`` with the lab's ``Wp = 512 (s+1)^3/(s+8)^3`` (Tustin at the loop rate; about
+  430 over the plate's modes, 1 at DC) on the centre sensor, and ``RHO u_i`` on each of the 25
+  commands: the effort penalty that keeps the voltages for the reference pulse well inside the
+  rig's +-50 V swing (limits -50..150 V); its value was chosen by checking the table's peak
+  voltage;
 - ``y``: the 25 sensors; ``u``: the 25 actuators.
 
-The table's time-domain numbers come from the design model discretised at the rig's rate with the
-exact zero-order hold and the loop's one sample of latency (the linear prediction of what the rig
-does), for the reference pulse: ``PULSE_V`` volts for ``PULSE_SAMPLES`` samples on
-``DISTURBANCE``. The rig part runs the same pulse with each law through ``labrig.loop`` in
-single-point mode at the rig's rate and compares the centre sensor's RMS reduction, measured
-against predicted (by the design model, and by the rig's own model where the simulator has one;
-both through the sampled loop, with the noise floor measured at rest). A law whose sampled loop is
-unstable by the linear model (spectral radius >= 1; the design's Pade latency is exact only well
-below Nyquist, and a law whose high-frequency loop gain ``p D_ii`` nears 1 can cross over) is
-reported and not run. The simulated rig runs the FEM: a calibration whose ``[plant] source`` is the
-placeholder is run with ``source = "fem"`` instead (recorded; the placeholder is no model of the
-plate).
+Stable is not enough: minimising gamma alone drives the high-frequency loop gain ``p_i D_ii`` of
+some relaxed nodes towards 1, where the sampled loop is stable with no margin (modulus margin
+1e-4 for the relaxed decentralized law). Every law is therefore tuned under the hard requirement
+that the sampled loop's modulus margin ``1 / ||(I - G_z K_z)^-1||_inf`` is at least
+``MODULUS_MARGIN`` (``hinfstruct(..., constraint=...)``: 0.5, i.e. ``||S|| <= 2``, which gives at
+least 6 dB of gain margin and 29 degrees of phase margin in every loop).
+
+The full-order bound (``hinfsyn_reference``, its ``bound``: no controller of any order does
+better) is computed on the continuous plant that the bilinear transform maps onto ``P``: that map
+preserves the H-infinity norm of every closed loop, so the optimal levels are the same, and the
+bound's controller is checked on ``P`` itself after the inverse map.
+
+The table's numbers all come from the sampled loop of the design model (the linear prediction
+of what the rig does): gamma, the damping and frequency of the closed-loop modes (``s = log(z) /
+dt``), the Bode magnitude, and the reference pulse: ``PULSE_V`` volts for ``PULSE_SAMPLES``
+samples on ``DISTURBANCE``. Each law's sampled loop is also given its spectral radius and its
+modulus margin ``1 / ||(I - G_z K_z)^-1||_inf`` (the smallest distance of the return difference
+to singularity over the unit circle), with the design model and with the rig's model. The rig
+part runs the same pulse with each law through ``labrig.loop`` in single-point mode at the rig's
+rate and compares the centre sensor's RMS reduction, measured against predicted (by the design
+model, and by the rig's own model where the simulator has one; both through the sampled loop,
+with the noise floor measured at rest). The simulated rig runs the FEM: a calibration whose
+``[plant] source`` is the placeholder is run with ``source = "fem"`` instead (recorded; the
+placeholder is no model of the plate).
 
 Figures in the run folder: ``bode_centre.png`` (|sen13 / disturbance| for all laws),
 ``impulse.png`` (centre response and peak command for the reference pulse), ``damping.png``
@@ -90,6 +112,8 @@ from labrig.synthesis import (
     lft,
     performance_weight,
 )
+from labrig.synthesis.lft import bilinear_continuous
+from labrig.synthesis.structures import Sampled
 
 # --- parameters ---------------------------------------------------------------------------------
 DESIGN_MODES = 10             # modes of the design model (3.6 .. 112 Hz); the rig has more
@@ -97,7 +121,6 @@ DISTURBANCE = "act07"         # the patch where the disturbance (and the referen
 CENTRE = "sen13"              # the performance sensor, centre patch 13
 RHO = 0.01                    # effort penalty per command (1/V): z_u = RHO u
 NOISE_V = 1.0e-3              # sensor-noise weight (V per unit w), about twice the rig's noise
-LATENCY_SAMPLES = 1.5         # one sample of computation + half a sample of zero-order hold
 FC_RANGE_RAD_S = (10.0, 2000.0)  # corner frequencies of the random starts
 STARTS = 0                    # random starts per law (besides the default and the warm start)
 MAX_ITERATIONS = 120          # BFGS iterations per start
@@ -107,6 +130,8 @@ PULSE_SAMPLES = 10            # ... for this many samples (5 ms at 2 kHz)
 SETTLE_S = 30.0               # time simulated for the impulse metrics (1 % settling)
 RIG_S = 4.0                   # length of each closed-loop run on the rig (s)
 N_TABLE_MODES = 10            # modes in the damping and frequency-shift table
+BOUND_RTOL = 1e-4             # relative tolerance of the full-order bound's solver
+MODULUS_MARGIN = 0.5          # required 1/||S||_inf of the sampled loop (||S|| <= 2, 6 dB)
 QUICK = {"design_modes": 3, "starts": 0, "max_iterations": 4, "settle_s": 5.0, "rig_s": 0.5,
          "sim_modes": 6, "mesh": 12, "workers": 1, "gradient_sampling": False}
 
@@ -159,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     rate = rig.sample_rate_hz
     dt = 1.0 / rate
     params = {"design_modes": design_modes, "disturbance": DISTURBANCE, "centre": CENTRE,
-              "rho_per_v": RHO, "noise_v": NOISE_V, "latency_samples": LATENCY_SAMPLES,
+              "rho_per_v": RHO, "noise_v": NOISE_V, "latency_samples": 1,
+              "modulus_margin": MODULUS_MARGIN,
               "fc_range_rad_s": list(FC_RANGE_RAD_S), "starts": starts,
               "max_iterations": max_iterations, "pulse_v": PULSE_V,
               "pulse_samples": PULSE_SAMPLES, "settle_s": settle_s, "rig_s": rig_s,
@@ -176,77 +202,71 @@ def main(argv: list[str] | None = None) -> int:
                      reduction=dict(plant_table.get("reduction") or {}, n_modes=design_modes))
         G = plant_from_calibration(table, cal.path)
         G = control.ss(G.A, G.B, G.C, G.D, inputs=ACTUATORS, outputs=SENSORS)
-        latency = _pade_latency(LATENCY_SAMPLES * dt, len(ACTUATORS))
-        G_design = control.ss(G * latency, inputs=ACTUATORS, outputs=SENSORS)
-        G_design = control.ss(G_design.A, G_design.B, G_design.C, G_design.D,
-                              inputs=ACTUATORS, outputs=SENSORS)
-        aug = augmented_plant(G_design, ACTUATORS, SENSORS, {CENTRE: performance_weight()},
+        Gz = _discrete_with_latency(G, dt)
+        Wp = control.c2d(performance_weight(), dt, "tustin")
+        aug = augmented_plant(Gz, ACTUATORS, SENSORS, {CENTRE: Wp},
                               disturbances=[DISTURBANCE],
                               control_penalty={a: RHO for a in ACTUATORS}, noise=NOISE_V)
         P, nmeas, ncon = aug.P, aug.nmeas, aug.ncon
+        margin_plant = _sensitivity_plant(Gz, MODULUS_MARGIN)
         run.save_model("design_plant", G, modes=design_modes)
         run.save_model("generalised_plant", P, nmeas=nmeas, ncon=ncon)
         zero = control.ss(np.zeros((0, 0)), np.zeros((0, nmeas)), np.zeros((ncon, 0)),
-                          np.zeros((ncon, nmeas)))
-        gamma_open = hinfnorm(lft(P, zero, nmeas, ncon))[0]
+                          np.zeros((ncon, nmeas)), dt)
+        gamma_open = _norm(lft(P, zero, nmeas, ncon))
 
-        # --- the full-order reference level ---------------------------------------------------
+        # --- the full-order bound ---------------------------------------------------------------
         try:
-            gamma_ref, ref_note = _full_order_reference(P, nmeas, ncon)
+            bound, gamma_ref, ref_note = _full_order_reference(P, nmeas, ncon)
         except Exception as exc:  # noqa: BLE001 - the table says why the bound is missing
-            gamma_ref, ref_note = float("nan"), f"not computed: {type(exc).__name__}: {exc}"
-        run.event("full_order_reference", f"gamma = {gamma_ref:.6g} ({ref_note})")
+            bound = gamma_ref = float("nan")
+            ref_note = f"not computed: {type(exc).__name__}: {exc}"
+        run.event("full_order_reference", f"bound = {bound:.6g}, its controller's gamma = "
+                                          f"{gamma_ref:.6g} ({ref_note})")
 
         # --- structured H-infinity synthesis of the four laws ---------------------------------
-        options = Options(max_iterations=max_iterations,
-                          gradient_sampling=q.get("gradient_sampling", True))
-        block = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S)
-        kernel = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S, with_gain=False)
-        graph = grid_graph(5, 5)
-        structures = {
-            "decentralized_uniform": Decentralized(block, 25, uniform=True),
-            "decentralized_relaxed": Decentralized(block, 25, uniform=False),
-            "distributed_uniform": Distributed(graph, kernel, uniform=True),
-            "distributed_relaxed": Distributed(graph, kernel, uniform=False),
-        }
+        options = design_options(max_iterations, q.get("gradient_sampling", True))
+        structures = _structures(dt)
         results = {}
         synth_s = {}
         for name in LAWS:
-            warm = _warm_start(name, results)
+            initial, default = _starts(name, results)
             t0 = time.monotonic()
             res = hinfstruct(P, structures[name], nmeas, ncon, starts=starts,
-                             seed=run.seeds["hinfstruct"], initial=warm, workers=workers,
-                             options=options)
+                             seed=run.seeds["hinfstruct"], initial=initial,
+                             default_start=default, workers=workers, options=options,
+                             constraint=margin_plant)
             synth_s[name] = time.monotonic() - t0
             results[name] = res
-            K = control.ss(res.controller.A, res.controller.B, res.controller.C,
-                           res.controller.D, inputs=SENSORS, outputs=ACTUATORS)
+            K = _labelled(structures[name].continuous(res.params))
             run.save_controller(name, K, gamma=res.gamma, n_params=structures[name].n_params,
-                                synthesis_s=synth_s[name])
+                                synthesis_s=synth_s[name], values=_values_text(res),
+                                sampled_as=f"tustin at {rate:g} Hz")
+            run.save_controller(f"{name}_sampled", _labelled(res.controller), gamma=res.gamma,
+                                description="the law as the loop runs it (Tustin)")
             run.event("synthesis", f"{name}: gamma = {res.gamma:.6g} in {synth_s[name]:.1f} s")
 
-        # --- linear analysis: modes, Bode, reference pulse (discrete, with the latency) --------
-        laws = {name: control.ss(r.controller.A, r.controller.B, r.controller.C, r.controller.D,
-                                 inputs=SENSORS, outputs=ACTUATORS) for name, r in results.items()}
+        # --- linear analysis of the sampled loops: modes, Bode, reference pulse ----------------
+        laws = {name: _labelled(r.controller) for name, r in results.items()}  # as the loop runs
         rows = ["open_loop", *LAWS]
         open_modes = analysis.modal_table(G)[:N_TABLE_MODES]
         n_modes = len(open_modes)
         damping = np.zeros((len(rows), n_modes))
         freq = np.zeros((len(rows), n_modes))
         for i, name in enumerate(rows):
-            loop = G_design if name == "open_loop" else analysis.closed_loop(G_design, laws[name])
-            pairs = analysis.match_modes(open_modes, analysis.modal_table(loop))
+            loop = Gz if name == "open_loop" else analysis.closed_loop(Gz, laws[name])
+            # the delay states' poles at z = 0 have no finite s = log(z) / dt
+            with np.errstate(divide="ignore", invalid="ignore"):
+                pairs = analysis.match_modes(open_modes, analysis.modal_table(loop))
             damping[i] = [b.damping for _, b in pairs]
             freq[i] = [b.frequency_hz for _, b in pairs]
         shift = 100.0 * (freq - freq[0]) / freq[0]
-        Gz = _discrete_with_latency(G, dt)
         n_settle = int(round(settle_s * rate))
         pulse = np.zeros((n_settle, len(ACTUATORS)))
         pulse[:PULSE_SAMPLES, ACTUATORS.index(DISTURBANCE)] = PULSE_V
         predicted = {}
         for name in rows:
-            predicted[name] = _simulate(Gz, None if name == "open_loop" else
-                                        _discrete_law(laws[name], dt), pulse)
+            predicted[name] = _simulate(Gz, laws.get(name), pulse)
         t_settle = np.arange(n_settle) * dt
         centre = SENSORS.index(CENTRE)
         metrics = {}
@@ -255,10 +275,11 @@ def main(argv: list[str] | None = None) -> int:
             imp = analysis.impulse_metrics(t_settle, y[:, centre])
             metrics[name] = (imp.peak, imp.settling_time_s, float(np.max(np.abs(u))))
         gammas = np.array([gamma_open] + [results[n].gamma for n in LAWS])
-        below_ref = [n for n in LAWS if results[n].gamma < gamma_ref * (1 - 1e-6)]
-        if below_ref:
-            run.event("reference_not_optimal", f"{', '.join(below_ref)} below the full-order "
-                                               f"level {gamma_ref:.6g} ({ref_note})")
+        # no law can beat the full-order bound (up to the solver's tolerance)
+        below_bound = [n for n in LAWS if results[n].gamma < bound * (1 - BOUND_RTOL)]
+        if below_bound:
+            run.event("below_full_order_bound", f"{', '.join(below_bound)} below the full-order "
+                                                f"bound {bound:.6g} ({ref_note})")
         n_params = np.array([0] + [structures[n].n_params for n in LAWS])
 
         # --- the laws on the rig, closed loop through labrig.loop ------------------------------
@@ -277,11 +298,18 @@ def main(argv: list[str] | None = None) -> int:
         run.save_array("noise_rms", noise_rms, unit="V", rows=SENSORS,
                        description="sensor noise at rest (0.5 s, open loop)")
         rig_traces = {}
-        # stability of the sampled loop (exact zero-order hold and latency): a law the linear
-        # model predicts unstable there is never applied to the rig
-        radius = {name: 0.0 if name == "open_loop" else float(np.max(np.abs(np.linalg.eigvals(
-            np.asarray(analysis.closed_loop(Gz, _discrete_law(laws[name], dt)).A)))))
-            for name in rows}
+        # stability and modulus margin of the sampled loops, with the design model and with the
+        # rig's model (its spillover modes): a law unstable with either is never applied
+        stability = {name: _sampled_stability(Gz, laws.get(name)) for name in rows}
+        stability_rig = {name: (_sampled_stability(Gz_rig, laws.get(name)) if Gz_rig is not None
+                                else (float("nan"), float("nan"))) for name in rows}
+        radius = {name: max(stability[name][0], np.nan_to_num(stability_rig[name][0]))
+                  for name in rows}
+        for name in LAWS:
+            run.event("sampled_loop", f"{name}: spectral radius {stability[name][0]:.6f} "
+                                      f"(rig model {stability_rig[name][0]:.6f}), modulus margin "
+                                      f"{stability[name][1]:.3f} (rig model "
+                                      f"{stability_rig[name][1]:.3f})")
         for name in rows:
             if radius[name] >= 1.0:
                 run.event("unstable_sampled", f"{name}: spectral radius {radius[name]:.6f} of "
@@ -291,14 +319,12 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             _rest(rig)
             run.event("rig_run", f"{name}: {PULSE_V:g} V pulse on {DISTURBANCE}, {rig_s:g} s")
-            ctl = None if name == "open_loop" else StateSpaceController(
-                _discrete_law(laws[name], dt), ramp_s=0.0)
+            Kz = laws.get(name)
+            ctl = None if Kz is None else StateSpaceController(Kz, ramp_s=0.0)
             res_loop = run_loop(rig, ctl, n_samples=n_rig, excitation=excitation,
                                 switch_on_s=None if ctl is None else 0.0)
             y_meas = res_loop.sensor(CENTRE)
-            y_pred = _simulate(Gz, None if ctl is None else _discrete_law(laws[name], dt),
-                               excitation)[0][:, centre]
-            Kz = None if ctl is None else _discrete_law(laws[name], dt)
+            y_pred = _simulate(Gz, Kz, excitation)[0][:, centre]
             measured_rms[name] = analysis.rms(y_meas)
             predicted_rms[name] = float(np.hypot(analysis.rms(y_pred),
                                                  _noise_rms(Gz, Kz, noise_rms, centre)))
@@ -315,28 +341,36 @@ def main(argv: list[str] | None = None) -> int:
                 PULSE_SAMPLES + 1:]))) if n_rig > PULSE_SAMPLES + 1 else 0.0)
 
         # --- results into the run file ----------------------------------------------------------
-        summary = np.array([[gammas[i], n_params[i], *metrics[n], measured_rms[n],
-                             predicted_rms[n], rig_model_rms[n], radius[n]]
+        summary = np.array([[gammas[i], gammas[i] / bound, n_params[i], *metrics[n],
+                             measured_rms[n], predicted_rms[n], rig_model_rms[n],
+                             *stability[n], *stability_rig[n]]
                             for i, n in enumerate(rows)])
-        columns = ["gamma", "n_params", "centre_peak_v", "settling_1pct_s", "peak_command_v",
-                   "rig_rms_measured_v", "rig_rms_predicted_v", "rig_rms_rig_model_v",
-                   "sampled_spectral_radius"]
+        columns = ["gamma", "gamma_over_bound", "n_params", "centre_peak_v", "settling_1pct_s",
+                   "peak_command_v", "rig_rms_measured_v", "rig_rms_predicted_v",
+                   "rig_rms_rig_model_v", "sampled_spectral_radius", "modulus_margin",
+                   "sampled_spectral_radius_rig_model", "modulus_margin_rig_model"]
         run.save_array("law_table", summary, rows=rows, columns=columns,
-                       description=f"per law: closed-loop gamma, tuned parameters, reference "
-                                   f"pulse ({PULSE_V:g} V x {PULSE_SAMPLES} samples on "
-                                   f"{DISTURBANCE}) metrics at {CENTRE}, rig RMS of {CENTRE}")
+                       description=f"per law: closed-loop gamma (and over the full-order bound), "
+                                   f"tuned parameters, reference pulse ({PULSE_V:g} V x "
+                                   f"{PULSE_SAMPLES} samples on {DISTURBANCE}) metrics at "
+                                   f"{CENTRE}, rig RMS of {CENTRE}, sampled-loop spectral radius "
+                                   f"and modulus margin (design model, rig model)")
         run.save_array("damping_ratio", damping, rows=rows, unit="1",
                        open_loop_hz=[m.frequency_hz for m in open_modes])
         run.save_array("mode_frequency", freq, rows=rows, unit="Hz")
         run.save_array("frequency_shift", shift, rows=rows, unit="%")
         run.metric("gamma_open_loop", gamma_open, "1")
-        run.metric("gamma_full_order", gamma_ref, "1")
+        run.metric("gamma_full_order", bound, "1")
+        run.metric("gamma_full_order_controller", gamma_ref, "1")
         reductions = {}
         for n in LAWS:
             key = n
             run.metric(f"gamma_{key}", results[n].gamma, "1")
             run.metric(f"synthesis_time_{key}", synth_s[n], "s")
-            run.metric(f"sampled_spectral_radius_{key}", radius[n], "1")
+            run.metric(f"sampled_spectral_radius_{key}", stability[n][0], "1")
+            run.metric(f"sampled_spectral_radius_rig_model_{key}", stability_rig[n][0], "1")
+            run.metric(f"modulus_margin_{key}", stability[n][1], "1")
+            run.metric(f"modulus_margin_rig_model_{key}", stability_rig[n][1], "1")
             red_meas, red_pred, red_rig = (100.0 * (1.0 - rms[n] / rms["open_loop"])
                                            for rms in (measured_rms, predicted_rms,
                                                        rig_model_rms))
@@ -354,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
 
         # --- figures ----------------------------------------------------------------------------
         figures = [
-            _figure_bode(run.folder / "bode_centre.png", G_design, laws),
+            _figure_bode(run.folder / "bode_centre.png", Gz, laws),
             _figure_impulse(run.folder / "impulse.png", t_settle, predicted, centre),
             _figure_modes(run.folder / "damping.png", rows, open_modes, damping, shift),
             _figure_rig(run.folder / "rig.png", rig_traces, rate),
@@ -362,27 +396,29 @@ def main(argv: list[str] | None = None) -> int:
         elapsed = time.monotonic() - started
         run.metric("run_time", elapsed, "s")
 
-    print(f"plate-controllers: design model {design_modes} modes + {LATENCY_SAMPLES:g}-sample "
-          f"latency (Pade); w = {DISTURBANCE} disturbance + sensor noise {NOISE_V:g} V; "
-          f"z = Wp {CENTRE}, {RHO:g} u")
-    ref_text = f"{gamma_ref:.4g}" if np.isfinite(gamma_ref) else "n/a"
-    print(f"  full-order reference gamma: {ref_text} ({ref_note})")
-    if below_ref:
-        print(f"  note: {', '.join(below_ref)} reach a lower gamma than the full-order reference: "
-              "that reference is then not the optimum (its solver fell back to the regularised "
-              "Riccati route, whose level is an upper estimate)")
-    print(f"  {'law':<22}{'gamma':>8}{'vs ref':>8}{'params':>7}{'peak V':>9}{'settle s':>9}"
-          f"{'u max V':>8}{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
+    print(f"plate-controllers: sampled design at {rate:g} Hz (zero-order hold, one sample of "
+          f"latency, Tustin laws) on {design_modes} modes; w = {DISTURBANCE} disturbance + sensor "
+          f"noise {NOISE_V:g} V; z = Wp {CENTRE}, {RHO:g} u")
+    print(f"  full-order bound: {bound:.5g} (its controller: gamma {gamma_ref:.5g}; {ref_note})")
+    if below_bound:
+        print(f"  WARNING: {', '.join(below_bound)} below the full-order bound: the bound's solver "
+              "missed the optimum")
+    print(f"  {'law':<22}{'gamma':>8}{'/bound':>7}{'params':>7}{'peak':>9}{'settle s':>9}"
+          f"{'u max V':>8}{'|z| design/rig':>17}{'margin':>7}"
+          f"{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
     for i, n in enumerate(rows):
-        vs = f"{gammas[i] / gamma_ref:8.2f}" if np.isfinite(gamma_ref) else f"{'-':>8}"
         red = (f"{reductions[n][0]:12.1f} /{reductions[n][1]:6.1f} /{reductions[n][2]:6.1f}"
                if n in reductions else f"{'-':>26}")
         if radius[n] >= 1.0:
-            red = f"unstable sampled loop |z| = {radius[n]:.5f}"
-        settle = metrics[n][1]
-        print(f"  {n:<22}{gammas[i]:8.4g}{vs}{n_params[i]:7d}{1e3 * metrics[n][0]:7.2f}mV"
-              f"{settle:9.2f}{metrics[n][2]:8.2f}{red:>37}"
+            red = "unstable sampled loop: not run"
+        margin = f"{stability[n][1]:7.3f}" if np.isfinite(stability[n][1]) else f"{'-':>7}"
+        print(f"  {n:<22}{gammas[i]:8.4g}{gammas[i] / bound:7.3f}{n_params[i]:7d}"
+              f"{1e3 * metrics[n][0]:7.2f}mV{metrics[n][1]:9.2f}{metrics[n][2]:8.2f}"
+              f"{stability[n][0]:9.5f}/{stability_rig[n][0]:7.5f}{margin}{red:>37}"
               f"{synth_s.get(n, 0.0):8.1f}")
+    print("  tuned values (fc in rad/s; relaxed laws: range over the 25 nodes):")
+    for n in LAWS:
+        print(f"    {n:<22}{_values_range(results[n])}")
     print(f"  damping % of modes 1-{n_modes} (open loop -> laws):")
     for i, n in enumerate(rows):
         print(f"    {n:<22}" + " ".join(f"{100 * z:5.2f}" for z in damping[i]))
@@ -392,8 +428,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  rig: {rig_s:g} s per law at {rate:g} Hz, clamped samples "
           + ", ".join(f"{n}: {clamps[n]}" for n in rows) + "; late samples "
           + str(sum(late.values())))
-    print(f"  run {run.id}: {run.path} ({elapsed:.1f} s); figures: "
-          + ", ".join(p.name for p in figures))
+    print(f"  run {run.id}: {run.path} ({elapsed:.1f} s; synthesis "
+          f"{sum(synth_s.values()):.1f} s); figures: " + ", ".join(p.name for p in figures))
     return 0
 
 
@@ -428,22 +464,60 @@ def _simulator_calibration(cal, args, q: dict) -> tuple[str | None, str]:
     return text, "; ".join(notes)
 
 
-def _full_order_reference(P: control.StateSpace, nmeas: int, ncon: int) -> tuple[float, str]:
-    """The optimal full-order level (``hinfsyn_reference``), verified on P. The plant's D22 (the
-    static sensor-actuator coupling) is taken out first and put back into the controller
-    (``K = K0 (I + D22 K0)^-1``), the standard loop shift; the level is recomputed on P."""
-    D = np.array(P.D, dtype=float)
-    D22 = D[-nmeas:, -ncon:].copy()
-    D[-nmeas:, -ncon:] = 0.0
-    ref = hinfsyn_reference(control.ss(P.A, P.B, P.C, D), nmeas, ncon)
-    K0 = ref.controller
-    K = control.feedback(K0, control.ss(np.zeros((0, 0)), np.zeros((0, ncon)),
-                                        np.zeros((nmeas, 0)), D22), sign=-1)
-    # python-control's lower LFT: the full-order controller's large C entries (1e7) make the
-    # well-posedness test of labrig.synthesis.lft (condition number of the augmented loop) fire
-    # although I + D22 Dk is well conditioned
-    gamma = hinfnorm(P.lft(K, nu=ncon, ny=nmeas))[0]
-    return float(gamma), f"{ref.method}, order {K.nstates}, verified on P"
+def _full_order_reference(P: control.StateSpace, nmeas: int,
+                          ncon: int) -> tuple[float, float, str]:
+    """The optimal full-order level of the sampled plant P: ``(bound, gamma, note)``.
+
+    ``hinfsyn_reference`` runs on the continuous plant ``P_c`` whose Tustin discretisation is P
+    (``bilinear_continuous``). The bilinear map takes the closed loop of ``P_c`` with any
+    controller ``K_c`` onto the closed loop of P with ``c2d(K_c, "tustin")`` and maps the
+    imaginary axis onto the unit circle, so every closed-loop norm and hence the optimal level is
+    the same. ``bound`` is the reference's optimal level (transitional: its verified ``gamma``
+    where the reference gives no ``bound`` yet); ``gamma`` is the norm of its controller, mapped
+    back, on P itself."""
+    Pc = bilinear_continuous(P)
+    ref = hinfsyn_reference(Pc, nmeas, ncon)
+    bound = float(getattr(ref, "bound", ref.gamma))
+    Kz = control.c2d(ref.controller, P.dt, "tustin")
+    gamma = _norm(lft(P, Kz, nmeas, ncon))
+    return bound, gamma, f"{ref.method} on the bilinear continuous equivalent, order " \
+                         f"{ref.controller.nstates}, controller verified on the sampled plant"
+
+
+def _norm(sys: control.StateSpace) -> float:
+    """H-infinity norm of a sampled system. The open loop's delay states sit at ``z = 0``, where
+    the norm's pole screening takes a harmless ``log(0)``; when the discrete level test fails
+    by rounding at a peak at the Nyquist frequency, the continuous bilinear equivalent (the same
+    norm) is used, as the optimizer does."""
+    with np.errstate(divide="ignore"):
+        try:
+            return float(hinfnorm(sys)[0])
+        except np.linalg.LinAlgError:
+            return float(hinfnorm(bilinear_continuous(sys))[0])
+
+
+def _values_range(res) -> str:
+    """The tuned values of a law in one line (a relaxed law's per-node values as min..max)."""
+    parts = []
+    for key, value in res.values().items():
+        v = np.atleast_1d(np.asarray(value, dtype=float))
+        parts.append(f"{key} {v[0]:.4g}" if v.size == 1 else
+                     f"{key} {v.min():.4g}..{v.max():.4g}")
+    return ", ".join(parts)
+
+
+def _labelled(K: control.StateSpace) -> control.StateSpace:
+    return control.ss(K.A, K.B, K.C, K.D, K.dt, inputs=SENSORS, outputs=ACTUATORS)
+
+
+def _values_text(res) -> str:
+    """The tuned physical values of a law (``p``, ``p1``, ``p2``, ``fc`` in rad/s), as text."""
+    parts = []
+    for key, value in res.values().items():
+        v = np.atleast_1d(np.asarray(value, dtype=float))
+        parts.append(f"{key} = {v[0]:.6g}" if v.size == 1 else
+                     f"{key} = [{', '.join(f'{x:.6g}' for x in v)}]")
+    return "; ".join(parts)
 
 
 @contextlib.contextmanager
@@ -474,12 +548,6 @@ def single_threaded_blas():
             setter(threads)
 
 
-def _pade_latency(delay_s: float, n: int) -> control.StateSpace:
-    """First-order Pade approximation ``(1 - s T/2) / (1 + s T/2)`` of a delay T on n channels."""
-    a = 2.0 / delay_s
-    return control.ss(-a * np.eye(n), np.eye(n), 2 * a * np.eye(n), -np.eye(n))
-
-
 def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpace:
     """The plant as the loop sees it: zero-order hold at ``dt`` and one sample of delay on every
     input (the command computed from sample k reaches the patches at tick k + 1)."""
@@ -493,10 +561,38 @@ def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpa
                       outputs=SENSORS)
 
 
-def _discrete_law(K: control.StateSpace, dt: float) -> control.StateSpace:
-    """The law as the loop runs it (Tustin at the loop rate)."""
-    Kz = control.c2d(K, dt, "tustin")
-    return control.ss(Kz.A, Kz.B, Kz.C, Kz.D, dt, inputs=SENSORS, outputs=ACTUATORS)
+def _sensitivity_plant(Gz: control.StateSpace, margin: float) -> control.StateSpace:
+    """Generalised plant of the margin requirement: inputs ``[d; u]`` (a disturbance on each
+    reading, the commands), outputs ``[margin (Gz u + d); Gz u + d]``, so that its closed loop
+    with ``u = K y`` is ``margin (I - Gz K)^-1``: norm at most 1 exactly when the modulus margin
+    ``1 / ||(I - Gz K)^-1||_inf`` is at least ``margin``."""
+    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
+    n_y, n_u = D.shape
+    eye = np.eye(n_y)
+    return control.ss(A, np.hstack([np.zeros((A.shape[0], n_y)), B]),
+                      np.vstack([margin * C, C]),
+                      np.block([[margin * eye, margin * D], [eye, D]]), Gz.dt,
+                      inputs=[f"d_{y}" for y in SENSORS] + ACTUATORS,
+                      outputs=[f"z_{y}" for y in SENSORS] + SENSORS)
+
+
+def _sampled_stability(Gz: control.StateSpace,
+                       Kz: control.StateSpace | None) -> tuple[float, float]:
+    """Spectral radius of the sampled loop of ``Gz`` (sensors from commands, with the latency)
+    and the law ``Kz`` (``u = Kz y``), and its modulus margin ``1 / ||(I - Gz Kz)^-1||_inf`` over
+    the unit circle: the smallest distance of the return difference ``I - Gz Kz`` to a singular
+    matrix (``inf`` for the open loop)."""
+    if Kz is None:
+        A = np.asarray(Gz.A, float)
+        return float(np.max(np.abs(np.linalg.eigvals(A)))), float("inf")
+    loop = analysis.closed_loop(Gz, Kz)
+    radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(loop.A, float)))))
+    if radius >= 1.0:
+        return radius, 0.0
+    eye = control.ss(np.zeros((0, 0)), np.zeros((0, Gz.noutputs)), np.zeros((Gz.noutputs, 0)),
+                     np.eye(Gz.noutputs), Gz.dt)
+    sensitivity = control.feedback(eye, control.series(Kz, Gz), sign=1)
+    return radius, 1.0 / _norm(sensitivity)
 
 
 def _simulate(Gz: control.StateSpace, Kz: control.StateSpace | None,
@@ -536,17 +632,39 @@ def _noise_rms(Gz: control.StateSpace, Kz: control.StateSpace | None, noise_rms:
     return float(np.sqrt(Cn @ X @ Cn + Dn @ S @ Dn))
 
 
-def _warm_start(name: str, results: dict) -> list[np.ndarray]:
-    """Starting points from the laws tuned before: a relaxed law from its uniform optimum, the
-    distributed uniform law from the decentralized uniform one (``p2 = 0``)."""
+def design_options(max_iterations: int = MAX_ITERATIONS,
+                   gradient_sampling: bool = True) -> Options:
+    """The optimizer's settings for the plate laws."""
+    return Options(max_iterations=max_iterations, gradient_sampling=gradient_sampling)
+
+
+def _structures(dt: float) -> dict[str, Sampled]:
+    """The four laws, each as the loop runs it (Tustin at the loop period ``dt``)."""
+    block = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S)
+    kernel = LocalBlock(fc_range_rad_s=FC_RANGE_RAD_S, with_gain=False)
+    graph = grid_graph(5, 5)
+    return {
+        "decentralized_uniform": Sampled(Decentralized(block, 25, uniform=True), dt),
+        "decentralized_relaxed": Sampled(Decentralized(block, 25, uniform=False), dt),
+        "distributed_uniform": Sampled(Distributed(graph, kernel, uniform=True), dt),
+        "distributed_relaxed": Sampled(Distributed(graph, kernel, uniform=False), dt),
+    }
+
+
+def _starts(name: str, results: dict) -> tuple[list[np.ndarray], bool]:
+    """Starting points from the laws tuned before, and whether the default start (zero gains)
+    runs too. A relaxed law starts from its uniform optimum (so it cannot end above it) and from
+    the default, in parallel: the uniform optimum is often a poor basin for the relaxed law (the
+    default start ended lower on both). The distributed uniform law starts from the
+    decentralized uniform one (``p2 = 0``) only: its default start ends at the same optimum."""
     if name == "decentralized_relaxed":
-        return [np.tile(results["decentralized_uniform"].params, 25)]
+        return [np.tile(results["decentralized_uniform"].params, 25)], True
     if name == "distributed_uniform":
         p, log_fc = results["decentralized_uniform"].params
-        return [np.array([p, 0.0, log_fc])]
+        return [np.array([p, 0.0, log_fc])], False
     if name == "distributed_relaxed":
-        return [np.tile(results["distributed_uniform"].params, 25)]
-    return []
+        return [np.tile(results["distributed_uniform"].params, 25)], True
+    return [], True
 
 
 def _rest(rig: Rig) -> None:
@@ -580,19 +698,20 @@ def _pyplot():
     return plt
 
 
-def _figure_bode(path: Path, G_design: control.StateSpace, laws: dict) -> Path:
+def _figure_bode(path: Path, Gz: control.StateSpace, laws: dict) -> Path:
     plt = _pyplot()
     f = np.geomspace(1.0, 300.0, 1500)
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    mag, _ = analysis.bode_data(G_design, f, input=DISTURBANCE, output=CENTRE)
+    mag, _ = analysis.bode_data(Gz, f, input=DISTURBANCE, output=CENTRE)
     ax.semilogx(f, mag, "k-", lw=1.2, label="open loop")
     for name, K in laws.items():
-        mag, _ = analysis.bode_data(analysis.closed_loop(G_design, K), f, input=DISTURBANCE,
+        mag, _ = analysis.bode_data(analysis.closed_loop(Gz, K), f, input=DISTURBANCE,
                                     output=CENTRE)
         ax.semilogx(f, mag, lw=1.0, label=name.replace("_", " "))
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel(f"|{CENTRE} / {DISTURBANCE}| (dB, V/V)")
-    ax.set_title("centre channel, design model with the loop latency", fontsize=9)
+    ax.set_title("centre channel, sampled loop (design model, zero-order hold, one sample of "
+                 "latency)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

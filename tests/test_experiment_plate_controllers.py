@@ -3,6 +3,7 @@ table and the closed-loop runs on the simulated plate rig, read back from the ru
 
 from __future__ import annotations
 
+import control
 import numpy as np
 
 from labrig.commands.run import run_experiment
@@ -14,13 +15,15 @@ LAWS = ("decentralized_uniform", "decentralized_relaxed", "distributed_uniform",
 # linear model through the sampled loop with its latency and the measured noise floor:
 # percentage points of RMS reduction
 RIG_TOLERANCE_POINTS = 6.0
+# smallest distance of the sampled return difference I - G K to singularity (1 / ||S||_inf)
+MIN_MODULUS_MARGIN = 0.3
 
 
 def test_plate_controllers_quick_run(tmp_path, capsys):
     assert run_experiment("plate-controllers", ["--quick", "--out", str(tmp_path),
                                                 "--live", "save"]) == 0
     out = capsys.readouterr().out
-    assert "full-order reference gamma" in out
+    assert "full-order bound" in out
     (path,) = list(iter_run_files(tmp_path))
     with open_run(path) as run:
         assert run.status == "completed"
@@ -46,7 +49,20 @@ def test_plate_controllers_quick_run(tmp_path, capsys):
         assert col["gamma"][2] <= col["gamma"][1] * (1 + 1e-9)
         assert col["gamma"][4] <= col["gamma"][3] * (1 + 1e-9)
         np.testing.assert_array_equal(col["n_params"], [0, 2, 50, 3, 75])
-        assert np.all(col["sampled_spectral_radius"] < 1.0)         # every law ran on the rig
+        # designed on the sampled loop: stable there with the design model and with the rig's
+        # own model (its spillover modes), with a margin; every law ran on the rig
+        assert np.all(col["sampled_spectral_radius"] < 1.0)
+        assert np.all(col["sampled_spectral_radius_rig_model"] < 1.0)
+        assert np.all(col["modulus_margin"][1:] > MIN_MODULUS_MARGIN)
+        assert np.all(col["modulus_margin_rig_model"][1:] > MIN_MODULUS_MARGIN)
+        np.testing.assert_allclose(col["gamma_over_bound"], col["gamma"] / g_ref)
+        # the controller the loop ran is the Tustin discretisation of the saved continuous law
+        for law in LAWS:
+            Kc, Kz = res.controllers[law], res.controllers[f"{law}_sampled"]
+            ref = control.c2d(Kc, Kz.dt, "tustin")
+            for w in (0.3, 30.0, 0.9 * np.pi / Kz.dt):
+                z = np.exp(1j * w * Kz.dt)
+                np.testing.assert_allclose(Kz(z), ref(z), rtol=1e-8, atol=1e-10)
         # damping of the first mode rises with every law; shifts are zero for the open loop
         damping = res.arrays["damping_ratio"]
         np.testing.assert_allclose(damping[0], 0.01, rtol=1e-6)
