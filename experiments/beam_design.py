@@ -45,9 +45,9 @@ What it does, in order (each step is a section of ``main`` below):
    spectral abscissa of -0.1 w0 = -50 rad/s, is out of reach for any controller (the beam's
    modes have 1 % damping, -0.6 rad/s at 10 Hz), and chasing it for the whole iteration budget
    left the H-infinity phase in poorer minima (gamma 1.2 instead of 0.65 on the same model)
-   and took most of the time. ``--reference`` also computes the full-order optimum of the same
-   plant (:func:`labrig.synthesis.hinfsyn_reference`, an LMI solve that takes longer than the
-   design).
+   and took most of the time. The full-order optimum of the same plant
+   (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it (``--no-reference``
+   skips it).
 4. Discretisation for the loop rate by the bilinear (Tustin) transform prewarped at 80 Hz, so the
    controller's gain and phase are exact at the disturbance frequency; then the predicted
    closed loop of the discrete controller with the discrete identified model and the one-sample
@@ -59,7 +59,7 @@ What it does, in order (each step is a section of ``main`` below):
    plant, controller and loop gain; sensitivity against ``1 / Wp``).
 
 Run: ``labrig run beam-design [--model RUN|FILE] [--out runs] [--starts 1] [--seed 0]
-[--reference] [--rig beam]``.
+[--no-reference] [--rig beam]``.
 """
 
 from __future__ import annotations
@@ -129,9 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None,
                         help="processes for the starts (default: all cores)")
     parser.add_argument("--seed", type=int, default=SEED, help=f"seed of the starts ({SEED})")
-    parser.add_argument("--reference", action="store_true",
-                        help="also compute the full-order reference level (an LMI solve that "
-                             "takes longer than the 5th-order design itself)")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="skip the full-order reference level")
     args = parser.parse_args(argv)
     if args.starts < 0 or args.max_iterations < 1:
         parser.error("need --starts >= 0 and --max-iterations >= 1")
@@ -182,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         K = time_scaled(result.controller, 1.0 / w0)
         K = control.ss(K.A, K.B, K.C, K.D, inputs=[SENSOR], outputs=[CONTROL])
         gamma_open = float(hinfnorm(lft(Ps, control.ss([], [], [], [[0.0]]), 1, 1))[0])
-        gamma_ref = reference_level(Ps) if args.reference else float("nan")
+        gamma_ref = reference_level(Ps) if not args.no_reference else float("nan")
 
         # --- 4. discretisation and the predicted closed loop ------------------------------------
         Kd = control.c2d(K, 1.0 / rate, "tustin", prewarp_frequency=w0)
@@ -222,8 +221,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{FREQUENCY_HZ:g} Hz x {DISTURBANCE_V:g} V; Wu 1 -> 100 over "
           f"{ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per {u_max:g} V; latency "
           f"{LATENCY_SAMPLES:g} samples (Pade)")
-    reference_text = (f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}" if args.reference
-                      else "full-order reference: --reference")
+    reference_text = (f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}"
+                      if not args.no_reference else "full-order reference skipped")
     print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, {reference_text}); starts: "
           + ", ".join(f"{s.gamma:.4g}" for s in result.info))
     if result.gamma > 1:

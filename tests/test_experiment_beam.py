@@ -59,7 +59,7 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         "--validation-periods", "2", "--seed", "3"]) == 0
     assert run_experiment("beam-design", [
         "--rig", cal, "--out", runs, "--live", "off", "--starts", "0",
-        "--max-iterations", "5", "--workers", "1"]) == 0
+        "--max-iterations", "5", "--workers", "1", "--no-reference"]) == 0
     design_out = capsys.readouterr().out
     assert "predicted sensitivity at 80 Hz" in design_out
     assert run_experiment("beam-80hz", [
