@@ -21,7 +21,7 @@ from test_live import blueprint_view_names, read_rrd, scalars
 
 from labrig.experiment import Experiment, new_run_id
 from labrig.rig import Rig
-from labrig.store import open_run
+from labrig.store import RunFile, open_run, read_run
 
 CALIBRATION = """# bench rig for the tests
 name = "bench"
@@ -302,15 +302,14 @@ def test_interrupting_a_real_process_aborts_with_outputs_zeroed_and_file_complet
     path = Path(child.stdout.readline().strip())
     assert path.name == "run.h5"
     # the signal must reach the child inside the acquisition: wait (generously, the machine may be
-    # busy) until the live file shows samples
+    # busy) until the live file shows samples; read_run reads again while the child's writer
+    # adds the streams (a live file not ready to be read raises RunFileNotReady)
     deadline = time.monotonic() + 60.0
-    while True:
-        try:
-            with open_run(path) as live:
-                if live.streams and live.streams["sensors"].n_samples > 0:
-                    break
-        except (KeyError, OSError):
-            pass  # the child is still laying out the file (before SWMR mode): read again
+
+    def has_samples(live: RunFile) -> bool:
+        return "sensors" in live.streams and live.streams["sensors"].n_samples > 0
+
+    while not read_run(path, has_samples, wait_s=max(0.0, deadline - time.monotonic())):
         assert time.monotonic() < deadline, "the child wrote no samples within 60 s"
         time.sleep(0.05)
     child.send_signal(signum)

@@ -3,11 +3,14 @@ sees, errors, and the durability promises (SIGKILL, live readers) with real proc
 
 from __future__ import annotations
 
+import os
+import select
 import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -18,9 +21,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from labrig.cli import main
+from labrig.commands.runs import run_rows
 from labrig.errors import ConfigError, LabrigError
 from labrig.modelfile import load_statespace
-from labrig.store import SCHEMA, RunWriter, open_run
+from labrig.store import SCHEMA, RunFile, RunFileNotReady, RunWriter, open_run, read_run
 
 
 def ramp(start: int, n: int, channels: int) -> np.ndarray:
@@ -292,3 +297,246 @@ def test_reader_follows_a_live_run_from_another_process(tmp_path: Path) -> None:
     growing = sorted(set(n for n in seen if 0 < n < 100_000))
     assert len(growing) >= 3, f"the reader saw too few intermediate states: {seen}"
     assert seen == sorted(seen)
+
+
+# --- live files a reader cannot read right now, and writers killed at any point ----------------
+
+PAUSED = textwrap.dedent(
+    """
+    import pathlib, sys, time
+    import numpy as np
+    from labrig.store import RunWriter
+    path, release = sys.argv[1], pathlib.Path(sys.argv[2])
+
+    def hold(f):
+        # the file is laid out and still locked: SWMR mode starts when this returns
+        print("in layout", flush=True)
+        while not release.exists():
+            time.sleep(0.01)
+
+    w = RunWriter(path, {"experiment": "paused", "run_id": "p1"}, layout=hold)
+    w.open_stream("sensors", ["a"], ["V"], 1000.0)
+    w.write_block("sensors", np.arange(10.0)[:, None])
+    w.flush()
+    print("streaming", flush=True)
+    sys.stdin.readline()
+    w.close("completed")
+    """
+)
+
+
+def start_paused_writer(tmp_path: Path) -> tuple[subprocess.Popen, Path, Path]:
+    """A writer process held inside its layout window until the returned release file exists."""
+    path, release = tmp_path / "run.h5", tmp_path / "release"
+    child = subprocess.Popen([sys.executable, "-c", PAUSED, str(path), str(release)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    assert child.stdout.readline().strip() == "in layout"
+    return child, path, release
+
+
+def test_a_file_being_laid_out_is_not_ready_and_a_waiting_reader_gets_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    child, path, release = start_paused_writer(tmp_path)
+    try:
+        with pytest.raises(RunFileNotReady) as caught:
+            open_run(path)
+        assert str(caught.value) == (f"run file {path} is being created by a running "
+                                     "experiment; not ready yet, retry in a second")
+        assert caught.value.path == path and isinstance(caught.value, LabrigError)
+        started = time.monotonic()
+        with pytest.raises(RunFileNotReady):
+            open_run(path, wait_s=0.3)  # the writer is still held: the deadline passes
+        assert time.monotonic() - started >= 0.3
+        assert main(["show", str(path), "--wait", "0"]) == 2
+        err = capsys.readouterr().err
+        assert err == (f"labrig: error: run file {path} is being created by a running "
+                       "experiment; not ready yet, retry in a second\n")
+        (row,) = run_rows(tmp_path, wait_s=0.0)
+        assert row["status"] == "starting"
+
+        got: dict[str, object] = {}
+
+        def wait_for_it() -> None:
+            got["samples"] = read_run(path, lambda run: (run.status, run.streams["sensors"]
+                                                         .n_samples), wait_s=60.0)
+
+        reader = threading.Thread(target=wait_for_it)
+        reader.start()
+        release.touch()
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "streaming"
+        reader.join(timeout=60.0)
+        assert not reader.is_alive()
+        # the reader saw the file once SWMR mode started: at first without the stream, or with it
+        assert got["samples"][0] == "running" or got["samples"] == ("running", 10)
+        assert read_run(path, lambda run: run.streams["sensors"].n_samples) == 10
+        assert main(["show", str(path)]) == 0
+        assert "status       running (writer pid" in capsys.readouterr().out
+    finally:
+        release.touch()
+        child.communicate("\n", timeout=30)
+    assert child.returncode == 0
+    with open_run(path) as run:
+        assert run.status == "completed" and run.streams["sensors"].n_samples == 10
+
+
+def test_a_writer_killed_while_laying_out_leaves_a_file_reported_as_such(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    child, path, release = start_paused_writer(tmp_path)
+    child.send_signal(signal.SIGKILL)
+    child.communicate(timeout=30)
+    assert child.returncode == -signal.SIGKILL
+    expected = (f"run file {path} was left unfinished: its writer stopped (was killed) while "
+                "laying the file out, before the run recorded anything; it holds no samples, "
+                "events or results")
+    for wait_s in (0.0, 5.0):  # nothing to wait for: the same answer at once
+        with pytest.raises(LabrigError) as caught:
+            open_run(path, wait_s=wait_s)
+        assert not isinstance(caught.value, RunFileNotReady)
+        assert str(caught.value) == expected
+    (row,) = run_rows(tmp_path)
+    assert row["status"] == "unreadable" and row["headline"] == expected
+    assert main(["show", str(path)]) == 2
+    assert capsys.readouterr().err == f"labrig: error: {expected}\n"
+
+
+def test_an_empty_file_is_not_ready_at_first_then_reported_as_left_empty(tmp_path: Path) -> None:
+    path = tmp_path / "run.h5"
+    path.touch()
+    with pytest.raises(RunFileNotReady, match="is being created by a running experiment"):
+        open_run(path)
+    old = time.time() - 60.0
+    os.utime(path, (old, old))
+    with pytest.raises(LabrigError, match=r"run.h5 is empty: its writer stopped \(was killed\) "
+                                          r"as it created the file") as caught:
+        open_run(path)
+    assert not isinstance(caught.value, RunFileNotReady)
+
+
+def test_wait_arguments_are_checked(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="wait_s must be a finite number of seconds >= 0"):
+        open_run(tmp_path / "run.h5", wait_s=-1.0)
+    with pytest.raises(ValueError, match="poll_s must be a positive number"):
+        read_run(tmp_path / "run.h5", lambda run: None, poll_s=0.0)
+    with pytest.raises(LabrigError, match="no such run file"):
+        open_run(tmp_path / "never.h5", wait_s=0.1)  # waited for it to appear, then said so
+    with pytest.raises(TypeError, match="layout must be a callable"):
+        RunWriter(tmp_path / "run.h5", layout="no")
+
+
+def test_a_layout_hook_adds_structure_readers_see_and_a_failing_one_closes_the_file(
+        tmp_path: Path) -> None:
+    def extra(f: h5py.File) -> None:
+        f.create_group("results/arrays").attrs["note"] = "clashes with labrig's own group"
+
+    with pytest.raises(ValueError, match="already exists"):
+        RunWriter(tmp_path / "bad.h5", layout=extra)
+    with h5py.File(tmp_path / "bad.h5", "r") as f:  # closed: readable by any HDF5 tool
+        assert f.attrs["status"] == "running"
+
+    def mine(f: h5py.File) -> None:
+        f.create_group("rig_setup").attrs["wiring"] = "act2 -> amp ch 2"
+
+    with RunWriter(tmp_path / "run.h5", layout=mine) as w:
+        with open_run(w.path) as live:
+            assert live.h5["rig_setup"].attrs["wiring"] == "act2 -> amp ch 2"
+
+
+BUSY = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    import control
+    from labrig.store import RunWriter
+    version = {f"version_{i}": "1.2.3" for i in range(16)}  # dense root attribute storage
+    w = RunWriter(sys.argv[1], {"experiment": "busy", "run_id": "b1", **version},
+                  flush_interval_s=0.05)
+    print("open", flush=True)
+    for i in range(int(sys.argv[2])):
+        w.open_stream("sensors", ["a", "b"], ["V", "V"], 1000.0)
+        for _ in range(5):
+            w.write_block("sensors", np.ones((700, 2)))
+            w.event(0.0, "tick", str(i))
+        w.metric(f"m{i}", float(i), "V")
+        w.save_model(f"k{i}", control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], 0))
+        w.set_metadata(headline=f"m{i}")
+        time.sleep(0.005)
+    print("done", flush=True)
+    sys.stdin.readline()
+    w.close("completed")
+    """
+)
+
+
+def read_everything(run: RunFile) -> tuple[str, int]:
+    """What ``labrig show`` reads: metadata, every stream's samples, events, results; returns the
+    status and the number of samples."""
+    assert run.metadata["experiment"] == "busy"
+    total = sum(int(s.data.shape[0]) for s in run.streams.values())
+    assert all(e.kind == "tick" for e in run.events)
+    metrics = run.results.metrics
+    headline = run.headline
+    assert headline is None or headline[0] in metrics
+    return run.status, total
+
+
+def test_live_reads_while_the_writer_adds_streams_and_results_succeed_or_are_not_ready(
+        tmp_path: Path) -> None:
+    """HDF5's SWMR covers appends only; a reader meeting a new object mid-write must get
+    RunFileNotReady (never an h5py error, never a hang), and reading again works."""
+    path = tmp_path / "run.h5"
+    child = subprocess.Popen([sys.executable, "-c", BUSY, str(path), "30"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    assert child.stdout.readline().strip() == "open"
+    read, not_ready = 0, 0
+    try:
+        while child.poll() is None and read + not_ready < 2000:
+            try:
+                status, _ = read_run(path, read_everything)
+                assert status == "running"
+                read += 1
+            except RunFileNotReady:
+                not_ready += 1
+            if select_ready(child.stdout):
+                break
+        assert read + not_ready > 0
+        # the writer is idle now: reading again (if it meets the last additions) gets it whole
+        status, total = read_run(path, read_everything, wait_s=30.0)
+        assert status == "running" and total == 30 * 3500
+    finally:
+        child.communicate("\n", timeout=30)
+    assert child.returncode == 0
+    with open_run(path) as run:
+        assert len(run.streams) == 30 and run.headline == ("m29", (29.0, "V"))
+
+
+def select_ready(stream: object) -> bool:
+    """Whether the child's stdout has a line to read (it printed "done")."""
+    return bool(select.select([stream], [], [], 0)[0])
+
+
+def test_a_writer_killed_while_adding_streams_and_results_leaves_a_readable_or_clear_file(
+        tmp_path: Path) -> None:
+    """SIGKILL at an arbitrary moment of a busy writer (repeated): the file reads back whole, or
+    a LabrigError names the part that was being written; never an h5py error."""
+    for attempt, delay_s in enumerate((0.05, 0.2, 0.4)):
+        path = tmp_path / f"killed{attempt}.h5"
+        child = subprocess.Popen([sys.executable, "-c", BUSY, str(path), "1000"],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "open"
+        time.sleep(delay_s)
+        child.send_signal(signal.SIGKILL)
+        child.communicate(timeout=30)
+        try:
+            status, total = read_run(path, read_everything)
+        except RunFileNotReady as exc:
+            pytest.fail(f"a dead writer's file reported as not ready: {exc}")
+        except LabrigError as exc:
+            assert "its writer was killed while writing it" in str(exc)
+        else:
+            assert status == "running" and total % 700 == 0
+        with open_run(path) as run:
+            assert run.effective_status == "interrupted"
