@@ -1,16 +1,17 @@
 """Benchmark: labrig.synthesis.hinfnorm against SLICOT AB13DD (control.linfnorm).
 
-Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL]``. For each system it
-prints the best-of-N time of both (interleaved, so that a change of machine load affects both), the
-ratio ``t(ab13dd) / t(hinfnorm)`` and the signed relative difference of gamma (hinfnorm's value
-is always attained at its peak frequency, so a positive difference means AB13DD is low; for
-discrete systems the difference to AB13DD on the Tustin equivalent is printed too). The systems
+Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL] [--match TEXT]``. For
+each system it prints the best and the median of N timings of both (interleaved, so that a change of
+machine load affects both), the ratios ``t(ab13dd) / t(hinfnorm)`` of the best and of the medians,
+and the signed relative difference of gamma (hinfnorm's value is always attained at its peak
+frequency, so a positive difference means AB13DD is low; for discrete systems the difference to
+AB13DD on the Tustin equivalent is printed too). The systems
 are lightly damped structures in real modal form (damping 0.1-2 %, modes between 50 and 5000
 rad/s, 25 inputs and 25 outputs with comparable resonance heights, as for the plate), their
 discretisation at 10 kHz, small random systems of the size of COMPleib closed loops, and a closed
 loop like the beam design's (27 states, nearly defective ``A``: the Schur route). The BLAS runs on
-one thread unless ``OPENBLAS_NUM_THREADS`` is set (``OPENBLAS_NUM_THREADS=2`` shows the threaded
-case).
+one thread unless ``OPENBLAS_NUM_THREADS`` is set (hinfnorm runs its own work on one thread
+anyway; ``OPENBLAS_NUM_THREADS=2`` lets AB13DD use two).
 """
 
 from __future__ import annotations
@@ -106,19 +107,18 @@ def tustin_equivalent(sys: control.StateSpace) -> control.StateSpace:
                       D - C @ M @ B)
 
 
-def best_time(fn, repeat: int) -> tuple[float, object]:
-    best, out = math.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+def timed(fn) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=5, help="timings per system (best kept)")
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="timings per system of 100 states or more (20x that below)")
     parser.add_argument("--tol", type=float, default=1e-8, help="relative tolerance of both")
+    parser.add_argument("--match", default="", help="only the systems whose name contains this")
     args = parser.parse_args()
     rng = np.random.default_rng(2026)
     cases = []
@@ -130,23 +130,30 @@ def main() -> None:
         cases.append((f"random n={n} {p}x{m}", random_system(n, p, m, rng)))
     cases.append(("beam closed loop n=27 2x2", beam_closed_loop(rng)))
 
-    print(f"{'system':28s} {'ab13dd [ms]':>12s} {'hinfnorm [ms]':>14s} {'ratio':>7s} "
-          f"{'rel. diff gamma':>16s} {'vs Tustin ref':>14s}")
+    print(f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}; times in ms, "
+          "best and median of the interleaved runs")
+    print(f"{'system':28s} {'ab13dd best/med':>16s} {'hinfnorm best/med':>18s} {'ratio':>6s} "
+          f"{'(med)':>6s} {'rel. diff gamma':>16s} {'vs Tustin ref':>14s}")
     for name, sys in cases:
+        if args.match not in name:
+            continue
         reps = args.repeat if sys.nstates >= 100 else 20 * args.repeat
-        t_ref, t_new = math.inf, math.inf
+        t_ref, t_new = [], []
         for _ in range(reps):  # interleaved
-            t, ref = best_time(lambda sys=sys: control.linfnorm(sys, args.tol), 1)
-            t_ref = min(t_ref, t)
-            t, new = best_time(lambda sys=sys: hinfnorm(sys, tol=args.tol), 1)
-            t_new = min(t_new, t)
+            t, ref = timed(lambda sys=sys: control.linfnorm(sys, args.tol))
+            t_ref.append(t)
+            t, new = timed(lambda sys=sys: hinfnorm(sys, tol=args.tol))
+            t_new.append(t)
         g_ref, g_new = float(ref[0]), float(new[0])
         tustin = ""
         if sys.isdtime():
             # AB13DD on the Tustin equivalent: the tighter reference for |z| close to 1
             g_t = float(control.linfnorm(tustin_equivalent(sys), 1e-12)[0])
             tustin = f"{(g_new - g_t) / g_t:14.1e}"
-        print(f"{name:28s} {1e3 * t_ref:12.3f} {1e3 * t_new:14.3f} {t_ref / t_new:7.2f} "
+        b_ref, b_new = min(t_ref), min(t_new)
+        m_ref, m_new = float(np.median(t_ref)), float(np.median(t_new))
+        print(f"{name:28s} {1e3 * b_ref:7.2f}/{1e3 * m_ref:8.2f} {1e3 * b_new:8.2f}/"
+              f"{1e3 * m_new:9.2f} {b_ref / b_new:6.2f} {m_ref / m_new:6.2f} "
               f"{(g_new - g_ref) / g_ref:16.1e} {tustin:>14s}")
 
 

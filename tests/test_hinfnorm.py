@@ -450,6 +450,17 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
         assert d[rows, cols].max() <= 1e-11 * ham.norm_estimate() ** 2
 
 
+def test_tridiagonal_detection() -> None:
+    from labrig.synthesis._hamiltonian import is_tridiagonal
+
+    A = np.diag(np.arange(1.0, 7.0)) + np.diag(np.ones(5), 1) - np.diag(np.ones(5), -1)
+    assert is_tridiagonal(A) and is_tridiagonal(np.zeros((6, 6))) and is_tridiagonal(A[:2, :2])
+    for i, j in ((0, 2), (5, 3), (0, 5)):
+        B = A.copy()
+        B[i, j] = 1e-300
+        assert not is_tridiagonal(B)
+
+
 def test_hessenberg_eigenvalues_against_numpy() -> None:
     from labrig.synthesis._hamiltonian import hessenberg_eigvals
 

@@ -136,7 +136,8 @@ def is_tridiagonal(A: np.ndarray) -> bool:
     n = A.shape[0]
     if n < 3:
         return True
-    return not (np.triu(A, 2).any() or np.tril(A, -2).any())
+    inside = sum(np.count_nonzero(np.diagonal(A, k)) for k in (-1, 0, 1))
+    return np.count_nonzero(A) == inside
 
 
 class Hamiltonian:

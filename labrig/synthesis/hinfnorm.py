@@ -60,6 +60,7 @@ from labrig.synthesis._hamiltonian import (
     ARNOLDI_MIN_STATES,
     balance,
     imaginary_axis_frequencies,
+    is_tridiagonal,
 )
 
 __all__ = [
@@ -178,7 +179,7 @@ def _block_diagonal_eig(
     2 x 2 eigenvector pieces (for :func:`_block_products` and :func:`_block_matrices`), or None
     when ``A`` is not of that form or a block is (nearly) defective."""
     n = A.shape[0]
-    if n < 2 or np.triu(A, 2).any() or np.tril(A, -2).any():
+    if n < 2 or not is_tridiagonal(A):
         return None
     up, lo = np.diag(A, 1), np.diag(A, -1)
     coupled = (up != 0.0) | (lo != 0.0)
