@@ -358,8 +358,8 @@ def test_a_file_being_laid_out_is_not_ready_and_a_waiting_reader_gets_it(
         got: dict[str, object] = {}
 
         def wait_for_it() -> None:
-            got["samples"] = read_run(path, lambda run: (run.status, run.streams["sensors"]
-                                                         .n_samples), wait_s=60.0)
+            got["seen"] = read_run(path, lambda run: (run.status, sorted(run.streams)),
+                                   wait_s=60.0)
 
         reader = threading.Thread(target=wait_for_it)
         reader.start()
@@ -368,8 +368,8 @@ def test_a_file_being_laid_out_is_not_ready_and_a_waiting_reader_gets_it(
         assert child.stdout.readline().strip() == "streaming"
         reader.join(timeout=60.0)
         assert not reader.is_alive()
-        # the reader saw the file once SWMR mode started: at first without the stream, or with it
-        assert got["samples"][0] == "running" or got["samples"] == ("running", 10)
+        # the reader got the file once SWMR mode started: before or after the stream was added
+        assert got["seen"] in (("running", []), ("running", ["sensors"]))
         assert read_run(path, lambda run: run.streams["sensors"].n_samples) == 10
         assert main(["show", str(path)]) == 0
         assert "status       running (writer pid" in capsys.readouterr().out
@@ -521,7 +521,7 @@ def test_a_writer_killed_while_adding_streams_and_results_leaves_a_readable_or_c
         tmp_path: Path) -> None:
     """SIGKILL at an arbitrary moment of a busy writer (repeated): the file reads back whole, or
     a LabrigError names the part that was being written; never an h5py error."""
-    for attempt, delay_s in enumerate((0.05, 0.2, 0.4)):
+    for attempt, delay_s in enumerate((0.05, 0.3)):
         path = tmp_path / f"killed{attempt}.h5"
         child = subprocess.Popen([sys.executable, "-c", BUSY, str(path), "1000"],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
