@@ -347,7 +347,7 @@ def resonant_start(G: control.StateSpace, design: DesignWeights) -> control.Stat
     a, b = numerator.imag / w0, numerator.real
     resonator = control.tf([a, b], [1.0, 2 * z * w0, w0**2])
     lowpass = control.tf([1.0], [1.0])
-    for c in ROLLOFF_SPREAD:  # distinct poles: the block's sections need a non-defective A
+    for c in ROLLOFF_SPREAD:  # distinct: a triple real pole has no parallel form
         lowpass = lowpass * control.tf([1.0], [1.0 / (c * wr), 1.0])
     return control.ss(resonator * lowpass)
 
