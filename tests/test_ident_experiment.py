@@ -1,10 +1,15 @@
-"""beam-identify end to end on the simulated FEM beam rig, at reduced length (2 + 2 periods of
-1 s instead of 5 + 3), the same method: the issue's targets (validation fit >= 95 %, in-band modes
-within 0.5 % of the physics model's, whiteness and input-independence tests passed at 99 % on the
-validation record, PEM not worse than its subspace start) at order 14, and the records, the model
-and its validation read back from the run file and the model file."""
+"""beam-identify end to end on the simulated FEM beam rig at the issue's noise level (sensor noise
+1 % of the readings' RMS: the shipped calibration's ADC noise raised from 0.5 to 1.3 mV), at
+reduced length (2 + 2 periods of 1 s kept instead of 5 + 3), the same method: the issue's targets
+(validation fit >= 95 %, in-band modes within 0.5 % of the physics model's, whiteness and
+input-independence tests passed at 99 % on the validation record, PEM not worse than its
+subspace start) at order 14, and the records, the model and its validation read back from the
+run file and the model file."""
 
 from __future__ import annotations
+
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,16 +25,32 @@ from labrig.store import iter_run_files, open_run
 BAND_HZ = (3.0, 600.0)
 
 
+NOISE_RMS_V = 1.3e-3  # at the ADC: 13 mV in reading units (10:1 buffer), 1 % of ~1.3 V RMS
+
+
+def noisy_calibration(folder: Path) -> Path:
+    """The shipped beam calibration on the FEM plant with the sensor noise at NOISE_RMS_V."""
+    text = (Path(__file__).parents[1] / "calibrations" / "beam.toml").read_text()
+    text, n = re.subn(r"(?m)^noise_rms_v = .*$", f"noise_rms_v = {NOISE_RMS_V!r}", text)
+    text, m = re.subn(r'(?m)^source = "[a-z]+"', 'source = "fem"', text)
+    assert n == 1 and m == 1
+    path = folder / "beam.toml"
+    path.write_text(text)
+    return path
+
+
 def test_beam_identify_short_run(tmp_path, capsys):
     model_file = tmp_path / "beam14.h5"
-    argv = ["--out", str(tmp_path / "runs"), "--live", "off", "--backend", "sim", "--seed", "3",
+    cal = noisy_calibration(tmp_path)
+    argv = ["--rig", str(cal), "--out", str(tmp_path / "runs"), "--live", "off", "--seed", "3",
             "--periods", "3", "--validation-periods", "3", "--model-file", str(model_file)]
     assert run_experiment("beam-identify", argv) == 0
     out = capsys.readouterr().out
     assert "validation fit" in out and "calibration: [plant] source = \"file\"" in out
     (path,) = list(iter_run_files(tmp_path / "runs"))
-    with Rig.open("beam", backend="sim") as rig:
+    with Rig.open(cal) as rig:
         reference = rig.plant  # the FEM structure, without the sensor front end
+        noise = NOISE_RMS_V / rig.calibration.sensors["sensor"].volts_per_unit
     with open_run(path) as run:
         assert run.status == "completed" and run.experiment == "beam-identify"
         assert run.metadata["seeds"] == {"estimation": 3, "validation": 4}
@@ -41,6 +62,7 @@ def test_beam_identify_short_run(tmp_path, capsys):
         assert streams["validation_sensors"].n_samples == 3 * 5000
         # the two records are different multisine realisations within the patch limits
         u_est, u_val = streams["actuators"].data, streams["validation_actuators"].data
+        assert 0.008 < noise / np.std(streams["validation_sensors"].data[5000:]) < 0.012
         assert np.max(np.abs(u_est)) <= 20.0 + 1e-9
         assert abs(np.corrcoef(u_est[:5000, 0], u_val[:5000, 0])[0, 1]) < 0.2
         res = run.results

@@ -194,3 +194,36 @@ def test_white_output_noise_keeps_the_output_error_predictor():
     res = pem(IdData(u, y, 1.0), 2, focus="prediction")
     assert res.focus == "prediction" and np.all(res.K == 0)
     assert pem_module._fpe(1.0, 10, 1000) == pytest.approx(1.01 / 0.99)
+
+
+def test_modal_filter_matches_python_control_simulations():
+    # states, per-state responses, forced responses and free responses of the modal filter
+    # (one real recursion per pair) against python-control's simulation of the same equations
+    from labrig.ident._filter import ModalFilter
+
+    F = np.array([[0.97, 0.2, 0.0], [-0.2, 0.97, 0.1], [0.0, 0.0, -0.5]])
+    C = np.array([[1.0, -0.5, 2.0]])
+    rng = np.random.default_rng(8)
+    n = 300
+    s = rng.normal(size=n)
+    forcing = rng.normal(size=(n, 3))
+    x0 = np.array([0.3, -1.0, 0.5])
+    mf = ModalFilter(F, C)
+    ref = control.ss(F, np.eye(3), np.eye(3), 0, 1.0)
+    states = control.forced_response(ref, U=forcing.T, X0=x0).states.T
+    np.testing.assert_allclose(mf.states(forcing, x0), states, atol=1e-12)
+    R = mf.responses(s)
+    V = rng.normal(size=(3, 2))
+    Rv = mf.forced_responses(mf.filtered(s), V)
+    free = mf.initial_responses(n)
+    for m in range(3):
+        sm = control.ss(F, np.eye(3)[:, [m]], C, 0, 1.0)
+        np.testing.assert_allclose(R[0, :, m], control.forced_response(sm, U=s).outputs,
+                                   atol=1e-12)
+        x_free = control.initial_response(control.ss(F, np.zeros((3, 1)), C, 0, 1.0),
+                                          T=np.arange(n), X0=np.eye(3)[m]).outputs
+        np.testing.assert_allclose(free[0, :, m], x_free, atol=1e-12)
+    for i in range(2):
+        sv = control.ss(F, V[:, [i]], C, 0, 1.0)
+        np.testing.assert_allclose(Rv[0, :, i], control.forced_response(sv, U=s).outputs,
+                                   atol=1e-12)

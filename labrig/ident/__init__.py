@@ -10,6 +10,8 @@ Typical use (MATLAB's ``n4sid`` / ``ssest`` / ``compare`` / ``resid``)::
     ident.compare(model, val).fit_percent       # x0 estimated on val
     ident.residual_test(model, val).passed      # 99 % whiteness / independence tests
     model.modal_table()                         # frequency (Hz), damping ratio per mode
+    banded = ident.pem(est, 14, band_hz=(3, 600))  # modes in the excited band + residual modes
+    banded.modal_table(), banded.residual_modes()  # the two apart
 
 ``labrig.ident.pem`` names the function; reach the module with
 ``importlib.import_module("labrig.ident.pem")``.

@@ -167,10 +167,10 @@ class IdData:
     def decimate(self, factor: int, *, ftype: str = "fir") -> IdData:
         """Low-pass filter (zero phase) then keep every ``factor``-th sample.
 
-        The anti-aliasing filter is scipy's: an order-30 Hamming FIR (``ftype="fir"``) or an
-        order-8 Chebyshev I (``"iir"``), cut off at 0.8 of the new Nyquist frequency, applied
-        forwards and backwards to inputs and outputs alike, so the input-output relation in the
-        retained band is unchanged.
+        The anti-aliasing filter is scipy's: an order-30 Hamming FIR (``ftype="fir"``, cut off
+        at the new Nyquist frequency, -6 dB there) or an order-8 Chebyshev I (``"iir"``, cut off
+        at 0.8 of it), applied forwards and backwards to inputs and outputs alike, so the
+        input-output relation in the retained band is unchanged.
 
         Example:
             >>> d = IdData(np.random.default_rng(0).normal(size=(1000, 1)), np.zeros(1000), 1e-3)
