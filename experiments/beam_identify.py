@@ -135,11 +135,11 @@ def front_end_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     Example:
         >>> from labrig.calibration import FrontEnd, Sensor
         >>> fe = FrontEnd("buffer", patch_capacitance_f=38.7e-9, input_impedance_ohm=1e7,
-        ...               gain_v_per_v=0.1)
+        ...               buffer_gain_v_per_v=0.1)
         >>> s = Sensor("s", "ai0", (-10.0, 10.0), fe)
         >>> b, a = front_end_filter(s, 5000.0)
         >>> [round(float(c), 6) for c in (*b, *a)]
-        [0.999743, -0.999743, 1.0, -0.999486]
+        [0.999742, -0.999742, 1.0, -0.999483]
     """
     fe = sensor_front_end(sensor) * (1.0 / sensor.volts_per_unit)
     tf = control.ss2tf(control.c2d(fe, 1.0 / rate_hz, "tustin"))
@@ -203,10 +203,10 @@ def main(argv: list[str] | None = None) -> int:
 
             name = f"beam{args.order}"
             contract = {"maps": MODEL_MAPS, "front_end": "removed",
-                        "band_hz": list(args.band),
-                        "residual_states": res.residual_states.tolist()}
+                        "band_hz": list(args.band)}
             ref = run.save_model(name, res.sys, method="pem", focus=args.focus,
-                                 validation_fit_percent=float(fit.fit_percent[0]), **contract)
+                                 validation_fit_percent=float(fit.fit_percent[0]),
+                                 residual_states=res.residual_states.tolist(), **contract)
             run.save_model(f"{name}_subspace", res.initial.sys, method="subspace PO-MOESP",
                            horizon=list(res.initial.horizon), **contract)
             run.save_model(f"{name}_readings", with_front_end(res.sys, b_fe, a_fe),
@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
             run.headline("validation_fit_percent", float(fit.fit_percent[0]), "%")
             if args.model_file:
                 save_statespace(args.model_file, res.sys, method="pem", focus=args.focus,
-                                source_run=str(run.path), **contract)
+                                source_run=str(run.path),
+                                residual_states=res.residual_states.tolist(), **contract)
             elapsed = time.monotonic() - started
             run.metric("wall_time_s", elapsed, "s")
 

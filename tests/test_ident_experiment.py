@@ -111,3 +111,24 @@ def test_beam_identify_short_run(tmp_path, capsys):
         loaded = load_statespace(source)
         np.testing.assert_array_equal(loaded.A, model.A)
         np.testing.assert_array_equal(loaded.D, model.D)
+
+
+def test_front_end_prefilter_is_the_bilinear_high_pass_of_the_calibration():
+    # the bilinear map of s / (s + 1/tau): (1 - z^-1) / (1 + alpha) over
+    # 1 - (1 - alpha) / (1 + alpha) z^-1, alpha = dt / (2 tau); plus the script's doctests
+    import doctest
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "experiments" / "beam_identify.py"
+    spec = importlib.util.spec_from_file_location("beam_identify_under_test", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert doctest.testmod(module).failed == 0
+    with Rig.open("beam", backend="sim") as rig:
+        sensor = rig.calibration.sensors["sensor"]
+    tau = sensor.front_end.time_constant_s
+    alpha = 1 / 5000.0 / (2 * tau)
+    b, a = module.front_end_filter(sensor, 5000.0)
+    np.testing.assert_allclose(b, np.array([1.0, -1.0]) / (1 + alpha), rtol=1e-12)
+    np.testing.assert_allclose(a, [1.0, -(1 - alpha) / (1 + alpha)], rtol=1e-12)
+    assert tau == pytest.approx(1e7 * 3.87e-8)  # 10 MOhm and the 38.7 nF patch: 0.41 Hz
