@@ -744,6 +744,12 @@ class Results:
     array_attrs: dict[str, dict[str, Any]]
 
 
+def _read_metric(dataset: h5py.Dataset) -> Metric:
+    value = dataset[()]
+    value = float(value) if np.ndim(value) == 0 else np.asarray(value)
+    return Metric(value, _decode(dataset.attrs.get("unit", "")))
+
+
 def _writer_alive(status: str, host: str, pid: Any) -> bool | None:
     """Whether the writer of a file recorded with ``status``, ``host``, ``pid`` still exists
     (None: another host's, or not to be told)."""
@@ -767,9 +773,11 @@ class RunFile:
     (:class:`Stream` by name), ``events`` (list of :class:`Event`), ``results`` (:class:`Results`).
     :meth:`refresh` re-reads a live file. Use :func:`open_run` to get one.
 
-    Reading a live file can meet a part its writer is adding right then: that raises
-    :class:`RunFileNotReady` (``refresh()`` and read again, or use :func:`read_run`). A part that
-    cannot be read in a file whose writer is gone raises a LabrigError naming it.
+    Reading a live file can meet a part its writer is adding right then. A stream or a result
+    that is not readable whole yet is left out of ``streams`` and ``results``; anything else
+    (the list of streams, the root attributes) raises :class:`RunFileNotReady` (``refresh()`` and
+    read again, or use :func:`read_run`). A part that cannot be read in a file whose writer is
+    gone raises a LabrigError naming it.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -917,9 +925,17 @@ class RunFile:
 
     @property
     def streams(self) -> dict[str, Stream]:
+        """Streams by name. In a live file, a stream the writer is adding right then is left out
+        until it can be read whole (``refresh()`` shows it)."""
         with self._reading("/streams"):
             names = list(self.h5["streams"])
-        return {name: Stream(self, name) for name in names}
+        out = {}
+        for name in names:
+            try:
+                out[name] = Stream(self, name)
+            except RunFileNotReady:
+                continue  # only raised while the writer is live: the stream is being added
+        return out
 
     @property
     def events(self) -> list[Event]:
@@ -931,33 +947,39 @@ class RunFile:
 
     @property
     def results(self) -> Results:
-        with self._reading("/results"):
-            group = self.h5["results"]
-            models = {k: read_statespace_group(group["models"][k]) for k in group["models"]}
-            controllers = {k: read_statespace_group(group["controllers"][k])
-                           for k in group["controllers"]}
-            metrics = {}
-            for name in group["metrics"]:
-                dataset = group["metrics"][name]
-                value = dataset[()]
-                value = float(value) if np.ndim(value) == 0 else np.asarray(value)
-                metrics[name] = Metric(value, _decode(dataset.attrs.get("unit", "")))
-            arrays, attrs = {}, {}
-            for name in group["arrays"]:
-                dataset = group["arrays"][name]
-                arrays[name] = dataset[()]
-                attrs[name] = {a: _decode(v) for a, v in dataset.attrs.items()}
-        return Results(models, controllers, metrics, arrays, attrs)
+        """Models, controllers, metrics and arrays. In a live file, a result the writer is
+        adding right then is left out until it can be read whole (``refresh()`` shows it)."""
+        models = self._each("results/models", read_statespace_group)
+        controllers = self._each("results/controllers", read_statespace_group)
+        metrics = self._each("results/metrics", _read_metric)
+        arrays = self._each("results/arrays", lambda d: (
+            d[()], {a: _decode(v) for a, v in d.attrs.items()}))
+        return Results(models, controllers, metrics, {k: v[0] for k, v in arrays.items()},
+                       {k: v[1] for k, v in arrays.items()})
+
+    def _each(self, group: str, read: Callable[[Any], T]) -> dict[str, T]:
+        """``read(member)`` for every member of ``group``, by name; members a live writer is
+        adding right then are left out."""
+        with self._reading(f"/{group}"):
+            names = list(self.h5[group])
+        out = {}
+        for name in names:
+            try:
+                with self._reading(f"/{group}/{name}"):
+                    out[name] = read(self.h5[group][name])
+            except RunFileNotReady:
+                continue  # only raised while the writer is live: the member is being added
+        return out
 
     @property
     def headline(self) -> tuple[str, Metric] | None:
-        """The metric named by the ``headline`` attribute, if any: ``(name, Metric)``."""
+        """The metric named by the ``headline`` attribute, if any (and readable): ``(name,
+        Metric)``."""
         name = self._attr("headline")
-        with self._reading("/results/metrics"):
-            present = bool(name) and name in self.h5["results/metrics"]
-        if not present:
+        if not name:
             return None
-        return name, self.results.metrics[name]
+        metric = self._each("results/metrics", _read_metric).get(name)
+        return None if metric is None else (name, metric)
 
     def __repr__(self) -> str:
         return f"RunFile({str(self.path)!r}, run_id={self.run_id!r}, status={self.status!r})"

@@ -475,16 +475,17 @@ def read_everything(run: RunFile) -> tuple[str, int]:
     assert run.metadata["experiment"] == "busy"
     total = sum(int(s.data.shape[0]) for s in run.streams.values())
     assert all(e.kind == "tick" for e in run.events)
-    metrics = run.results.metrics
+    assert all(m.unit == "V" for m in run.results.metrics.values())
     headline = run.headline
-    assert headline is None or headline[0] in metrics
+    assert headline is None or headline[1].unit == "V"
     return run.status, total
 
 
 def test_live_reads_while_the_writer_adds_streams_and_results_succeed_or_are_not_ready(
         tmp_path: Path) -> None:
-    """HDF5's SWMR covers appends only; a reader meeting a new object mid-write must get
-    RunFileNotReady (never an h5py error, never a hang), and reading again works."""
+    """HDF5's SWMR covers appends only; a reader meeting a new object mid-write leaves that
+    stream or result out, or gets RunFileNotReady (never an h5py error, never a hang), and
+    reading again works."""
     path = tmp_path / "run.h5"
     child = subprocess.Popen([sys.executable, "-c", BUSY, str(path), "30"],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
