@@ -1,7 +1,8 @@
 """Benchmark: labrig.synthesis.hinfnorm against SLICOT AB13DD (control.linfnorm).
 
-Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL] [--match TEXT]``. For
-each system it prints the best and the median of N timings of both (interleaved, so that a change of
+Run on demand: ``python benchmarks/bench_hinfnorm.py [--repeat N] [--tol TOL] [--match TEXT]
+[--cpu]`` (``--cpu``: CPU time of the process instead of wall time, for a busy machine). For each
+system it prints the best and the median of N timings of both (interleaved, so that a change of
 machine load affects both), the ratios ``t(ab13dd) / t(hinfnorm)`` of the best and of the medians,
 and the signed relative difference of gamma (hinfnorm's value is always attained at its peak
 frequency, so a positive difference means AB13DD is low; for discrete systems the difference to
@@ -107,10 +108,10 @@ def tustin_equivalent(sys: control.StateSpace) -> control.StateSpace:
                       D - C @ M @ B)
 
 
-def timed(fn) -> tuple[float, object]:
-    t0 = time.perf_counter()
+def timed(fn, clock) -> tuple[float, object]:
+    t0 = clock()
     out = fn()
-    return time.perf_counter() - t0, out
+    return clock() - t0, out
 
 
 def main() -> None:
@@ -119,7 +120,11 @@ def main() -> None:
                         help="timings per system of 100 states or more (20x that below)")
     parser.add_argument("--tol", type=float, default=1e-8, help="relative tolerance of both")
     parser.add_argument("--match", default="", help="only the systems whose name contains this")
+    parser.add_argument("--cpu", action="store_true",
+                        help="CPU time of this process instead of wall time (on a busy machine: "
+                             "without the time other processes take; both run on one thread)")
     args = parser.parse_args()
+    clock = time.process_time if args.cpu else time.perf_counter
     rng = np.random.default_rng(2026)
     cases = []
     for n in (50, 100, 200, 400):
@@ -130,8 +135,8 @@ def main() -> None:
         cases.append((f"random n={n} {p}x{m}", random_system(n, p, m, rng)))
     cases.append(("beam closed loop n=27 2x2", beam_closed_loop(rng)))
 
-    print(f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}; times in ms, "
-          "best and median of the interleaved runs")
+    print(f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}; "
+          f"{'CPU' if args.cpu else 'wall'} times in ms, best and median of the interleaved runs")
     print(f"{'system':28s} {'ab13dd best/med':>16s} {'hinfnorm best/med':>18s} {'ratio':>6s} "
           f"{'(med)':>6s} {'rel. diff gamma':>16s} {'vs Tustin ref':>14s}")
     for name, sys in cases:
@@ -140,9 +145,9 @@ def main() -> None:
         reps = args.repeat if sys.nstates >= 100 else 20 * args.repeat
         t_ref, t_new = [], []
         for _ in range(reps):  # interleaved
-            t, ref = timed(lambda sys=sys: control.linfnorm(sys, args.tol))
+            t, ref = timed(lambda sys=sys: control.linfnorm(sys, args.tol), clock)
             t_ref.append(t)
-            t, new = timed(lambda sys=sys: hinfnorm(sys, tol=args.tol))
+            t, new = timed(lambda sys=sys: hinfnorm(sys, tol=args.tol), clock)
             t_new.append(t)
         g_ref, g_new = float(ref[0]), float(new[0])
         tustin = ""

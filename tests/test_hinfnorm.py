@@ -450,6 +450,29 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
         assert d[rows, cols].max() <= 1e-11 * ham.norm_estimate() ** 2
 
 
+def test_repeated_uncoupled_modes_restart_the_arnoldi_process() -> None:
+    # 20 identical uncoupled modes (a symmetric structure's repeated frequencies): every eigenvalue
+    # of H^2 has multiplicity 20, the Krylov space stops growing after two steps and the process
+    # restarts from the complement again and again; the eigenvalues and the norm stay right
+    from labrig.synthesis._hamiltonian import Hamiltonian, balance
+
+    block = np.array([[0.0, 1.0], [-400.0, -0.4]])
+    A = np.kron(np.eye(20), block)
+    B = np.kron(np.eye(20), [[0.0], [1.0]])
+    C = np.kron(np.eye(20), [[400.0, 0.0]])
+    sys = control.ss(A, B, C, np.zeros((20, 20)))
+    ref, _ = ab13dd(sys, 1e-11)
+    gamma, _ = hinfnorm(sys)
+    assert rel(gamma, ref) <= 1e-8
+    Ab, Bb, Cb = balance(A, B, C)
+    ham = Hamiltonian(Ab, Bb, Cb, np.zeros((20, 20)), 0.9 * gamma)
+    lam = np.linalg.eigvals(ham.dense())
+    mu = ham.squared_eigvals()
+    d = np.abs(np.concatenate((mu, mu))[:, None] - (lam**2)[None, :])
+    rows, cols = scipy.optimize.linear_sum_assignment(d)
+    assert d[rows, cols].max() <= 1e-9 * ham.norm_estimate() ** 2
+
+
 def test_tridiagonal_detection() -> None:
     from labrig.synthesis._hamiltonian import is_tridiagonal
 

@@ -311,35 +311,38 @@ class Hamiltonian:
 
     def _arnoldi_cached(self, W: np.ndarray, w: np.ndarray, Hk: np.ndarray, tiny: float) -> None:
         """Isotropic Arnoldi with an explicit ``W`` and the basis small enough to stay in cache:
-        rows 2k and 2k + 1 of ``U`` hold ``v_k`` and ``J v_k = [y_k; -x_k]``."""
+        rows 2k and 2k + 1 of ``U`` hold ``v_k`` and ``J v_k = [y_k; -x_k]`` (few numpy calls per
+        step: at 100 states their overhead is as large as the arithmetic)."""
         n = self.n
         U = np.zeros((2 * n, 2 * n))
-        U4 = U.reshape(n, 2, 2, n)
-        sign = np.array([[1.0], [-1.0]])
+        coef = np.zeros((n, 2 * n))  # row k: the coefficients of W v_k on the rows of U
+        dot = np.dot
         for k in range(n):
-            w2 = w.reshape(2, n)
-            U4[k, 0] = w2
-            np.multiply(w2[::-1], sign, out=U4[k, 1])
-            w = W @ w
-            Uk = U[: 2 * k + 2]
+            r = 2 * k
+            U[r] = w
+            Jw = U[r + 1]
+            Jw[:n] = w[n:]
+            np.negative(w[:n], out=Jw[n:])
+            w = dot(W, w)
+            Uk = U[: r + 2]
             # classical Gram-Schmidt against V and J V, repeated when the first pass cancels
-            # more than 3/4 of the vector (the selective reorthogonalisation of Daniel, Gragg,
-            # Kaufman & Stewart 1976, "Reorthogonalization and stable algorithms for updating the
-            # Gram-Schmidt QR factorization"; the threshold 1/4 instead of their 1/sqrt(2) was
-            # checked against dense eigenvalues: tests/test_hinfnorm.py); the rare breakdown is
-            # handled below
-            before = math.sqrt(w @ w)
-            c = Uk @ w
-            w -= c @ Uk
-            after = math.sqrt(w @ w)
-            if after < 0.25 * before:
-                c2 = Uk @ w
-                w -= c2 @ Uk
+            # more than 3/4 of the vector (||W v||^2 = ||c||^2 + ||w||^2: the selective
+            # reorthogonalisation of Daniel, Gragg, Kaufman & Stewart 1976, "Reorthogonalization
+            # and stable algorithms for updating the Gram-Schmidt QR factorization", with 1/4
+            # instead of their 1/sqrt(2), checked against dense eigenvalues in
+            # tests/test_hinfnorm.py); the rare breakdown is handled below
+            c = dot(Uk, w)
+            w -= dot(c, Uk)
+            after2 = float(dot(w, w))
+            if after2 < 0.0625 * (after2 + float(dot(c, c))):
+                c2 = dot(Uk, w)
+                w -= dot(c2, Uk)
                 c += c2
-                after = math.sqrt(w @ w)
-            Hk[: k + 1, k] = c[0::2]
+                after2 = float(dot(w, w))
+            coef[k, : r + 2] = c
             if k + 1 == n:
-                return
+                break
+            after = math.sqrt(after2)
             if after > tiny:
                 Hk[k + 1, k] = after
                 w /= after
@@ -347,8 +350,9 @@ class Hamiltonian:
                 # an invariant subspace: continue from a random vector of the complement
                 w = np.random.default_rng((20011, k)).standard_normal(2 * n)
                 for _ in range(2):
-                    w -= (Uk @ w) @ Uk
-                w /= math.sqrt(w @ w)
+                    w -= dot(dot(Uk, w), Uk)
+                w /= math.sqrt(dot(w, w))
+        Hk += np.triu(coef[:, 0::2].T)
 
     def _arnoldi_structured(self, w: np.ndarray, Hk: np.ndarray, tiny: float) -> None:
         """Isotropic Arnoldi with two structured products by ``H`` per step and the basis read
