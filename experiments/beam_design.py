@@ -221,8 +221,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{FREQUENCY_HZ:g} Hz x {DISTURBANCE_V:g} V; Wu 1 -> 100 over "
           f"{ROLLOFF_HZ[0]:g}-{ROLLOFF_HZ[1]:g} Hz per {u_max:g} V; latency "
           f"{LATENCY_SAMPLES:g} samples (Pade)")
-    reference_text = (f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}"
-                      if not args.no_reference else "full-order reference skipped")
+    if args.no_reference:
+        reference_text = "full-order reference skipped"
+    elif np.isfinite(gamma_ref):
+        reference_text = f"full-order reference {gamma_ref:.4g}, ratio {ratio:.3f}"
+    else:
+        reference_text = "full-order reference: its solver failed on this plant"
     print(f"  gamma {result.gamma:.4g} (open loop {gamma_open:.4g}, {reference_text}); starts: "
           + ", ".join(f"{s.gamma:.4g}" for s in result.info))
     if result.gamma > 1:
