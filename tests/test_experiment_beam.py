@@ -110,10 +110,11 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert red.percent >= 95.0
         assert red.percent == pytest.approx(predicted, abs=1.5)
         # |S| measured from the raw stream (sensor noise spectra with the controller on / off)
+        segment_s = min(SWITCH_ON_S - FADE_S - SETTLE_S, DURATION_S - SWITCH_ON_S - SETTLE_S) / 4
         f_s, s_measured = analysis.spectrum_ratio(
-            y[int((FADE_S + SETTLE_S) * rate):int(SWITCH_ON_S * rate)],
-            y[int((SWITCH_ON_S + SETTLE_S) * rate):], rate, segment_s=1.3 / 4,
-            band_hz=(1 / 0.325, 0.45 * rate))
+            y[int(round((FADE_S + SETTLE_S) * rate)):int(round(SWITCH_ON_S * rate))],
+            y[int(round((SWITCH_ON_S + SETTLE_S) * rate)):], rate, segment_s=segment_s,
+            band_hz=(max(2.0, 1 / segment_s), 0.45 * rate))
         np.testing.assert_allclose(metrics["measured_sensitivity"].value, s_measured, rtol=1e-9)
         assert np.max(s_measured) <= 2.0
         assert metrics["measured_max_sensitivity"].value == pytest.approx(np.max(s_measured))
