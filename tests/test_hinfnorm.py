@@ -421,11 +421,13 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
     # 2n x 2n Hamiltonian squared, below, at and above the norm
     from labrig.synthesis._hamiltonian import Hamiltonian, balance
 
-    rng = np.random.default_rng(len(kind))
+    rng = np.random.default_rng({"modal": 5, "modal_d": 10, "random_d": 8, "discrete": 8}[kind])
     if kind == "modal":
         sys = modal_system(120, 25, 25, rng)
     elif kind == "modal_d":
-        sys = modal_system(80, 5, 3, rng, zeta=(0.001, 0.05), with_d=True)
+        # on this one, skipping the second Gram-Schmidt pass when the first cancels less than
+        # 3/4 of the vector (a selective reorthogonalisation) left errors of 1e-2 ||H||^2
+        sys = modal_system(120, 5, 3, rng, zeta=(0.001, 0.05), with_d=True)
     elif kind == "random_d":
         sys = random_stable(rng, 60, 4, 3, False, True)
     else:
@@ -437,7 +439,9 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
         A, B, C, D = hin._bilinear(A, B, C, D)
     A, B, C = balance(A, B, C)
     d_norm = float(np.linalg.norm(D, 2))
-    for level in (d_norm + 0.7 * (gamma - d_norm), gamma * (1 + 1e-8), 1.5 * gamma):
+    for level, err in ((d_norm + 0.7 * (gamma - d_norm), 1e-13), (gamma * (1 + 1e-8), 1e-11),
+                       (1.5 * gamma, 1e-13)):
+        # next to the norm, the eigenvalues near the axis come in close, ill-conditioned pairs
         ham = Hamiltonian(A, B, C, D, level)
         H = ham.dense()
         W = ham.squared()  # from its blocks for the real modal forms without D
@@ -447,7 +451,7 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
         # each mu is a double eigenvalue of H^2: match it twice against lam^2
         d = np.abs(np.concatenate((mu, mu))[:, None] - (lam**2)[None, :])
         rows, cols = scipy.optimize.linear_sum_assignment(d)
-        assert d[rows, cols].max() <= 1e-11 * ham.norm_estimate() ** 2
+        assert d[rows, cols].max() <= err * ham.norm_estimate() ** 2
 
 
 def test_repeated_uncoupled_modes_restart_the_arnoldi_process() -> None:
@@ -487,11 +491,20 @@ def test_tridiagonal_detection() -> None:
 def test_hessenberg_eigenvalues_against_numpy() -> None:
     from labrig.synthesis._hamiltonian import hessenberg_eigvals
 
+    module = importlib.import_module("labrig.synthesis._hamiltonian")
+    assert module._DLAHQR is not None and module._DHSEQR is not None  # scipy's LP64 LAPACK
     rng = np.random.default_rng(6)
     for n in (1, 7, 60):
         Hk = np.triu(rng.standard_normal((n, n)), -1)
         lam = np.linalg.eigvals(Hk)
         assert spectral_distance(hessenberg_eigvals(Hk), lam) <= 1e-10 * np.abs(lam).max()
+    for n in (100, 300):  # dlahqr up to 256, dhseqr above: a normal matrix, known eigenvalues
+        lam = rng.uniform(-2.0, -0.1, n // 2) + 1j * rng.uniform(0.0, 10.0, n // 2)
+        blocks = [np.array([[z.real, z.imag], [-z.imag, z.real]]) for z in lam]
+        Q = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        Hk = scipy.linalg.hessenberg(Q @ scipy.linalg.block_diag(*blocks) @ Q.T)
+        exact = np.concatenate((lam, lam.conj()))
+        assert spectral_distance(hessenberg_eigvals(Hk), exact) <= 1e-12 * np.abs(exact).max()
 
 
 def spectral_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -48,12 +48,12 @@ ARNOLDI_MAX_SPREAD = 1e4
 _EPS = float(np.finfo(float).eps)
 
 
-def _load_dhseqr() -> object | None:
-    """LAPACK's Hessenberg eigenvalue routine ``dhseqr`` from scipy's public Cython LAPACK table
-    (``scipy.linalg.cython_lapack``), callable through ctypes; None when unavailable or when its
-    signature is not the expected LP64 one."""
+def _load_lapack(name: str, int_args: int, proto: type) -> object | None:
+    """LAPACK routine ``name`` from scipy's public Cython LAPACK table
+    (``scipy.linalg.cython_lapack``), callable through ctypes with the prototype ``proto``; None
+    when unavailable or when its signature is not the expected LP64 one (``int_args`` ints)."""
     try:
-        capsule = scipy.linalg.cython_lapack.__pyx_capi__["dhseqr"]
+        capsule = scipy.linalg.cython_lapack.__pyx_capi__[name]
         base = ctypes.pythonapi
         api = ctypes.PyDLL(base._name, handle=base._handle)  # private argtypes / restype
         api.PyCapsule_GetName.restype = ctypes.c_char_p
@@ -64,38 +64,57 @@ def _load_dhseqr() -> object | None:
         ptr = api.PyCapsule_GetPointer(capsule, signature)
     except (AttributeError, KeyError, TypeError, ValueError, OSError):
         return None
-    if not ptr or signature.count(b"int *") != 7 or b"int64" in signature:
+    if not ptr or signature.count(b"int *") != int_args or b"int64" in signature:
         return None
-    ip = ctypes.POINTER(ctypes.c_int)
-    dp = ctypes.POINTER(ctypes.c_double)
-    proto = ctypes.CFUNCTYPE(
-        None, ctypes.c_char_p, ctypes.c_char_p, ip, ip, ip, dp, ip, dp, dp, dp, ip, dp, ip, ip
-    )
     return proto(ptr)
 
 
-_DHSEQR = _load_dhseqr()
+_IP = ctypes.POINTER(ctypes.c_int)
+_DP = ctypes.POINTER(ctypes.c_double)
+_DHSEQR = _load_lapack("dhseqr", 7, ctypes.CFUNCTYPE(
+    None, ctypes.c_char_p, ctypes.c_char_p, _IP, _IP, _IP, _DP, _IP, _DP, _DP, _DP, _IP, _DP, _IP,
+    _IP,
+))
+_DLAHQR = _load_lapack("dlahqr", 10, ctypes.CFUNCTYPE(
+    None, _IP, _IP, _IP, _IP, _IP, _DP, _IP, _DP, _DP, _IP, _IP, _DP, _IP, _IP,
+))
+#: Up to this dimension the double-shift QR ``dlahqr`` is faster than ``dhseqr`` (whose
+#: aggressive early deflation pays off only for larger matrices: 0.73 against 0.93 ms at 100,
+#: 4.0 against 6.4 ms at 200, about even at 300).
+_LAHQR_MAX = 256
 
 
 def hessenberg_eigvals(Hk: np.ndarray) -> np.ndarray:
-    """Eigenvalues of an upper Hessenberg matrix (n, n) by LAPACK ``dhseqr`` (no reduction)."""
+    """Eigenvalues of an upper Hessenberg matrix (n, n) by LAPACK ``dlahqr`` (up to 256) or
+    ``dhseqr`` (no reduction)."""
     n = Hk.shape[0]
-    if _DHSEQR is None or n == 0:
-        return np.linalg.eigvals(Hk)
+    if n == 0:
+        return np.zeros(0, dtype=complex)
     h = np.array(Hk, dtype=float, order="F")
     wr = np.empty(n)
     wi = np.empty(n)
     z = np.empty(1)
-    lwork = 11 * n
-    work = np.empty(lwork)
     c = ctypes.c_int
-    dp = ctypes.POINTER(ctypes.c_double)
-    nn, one, ldz, lw, info = c(n), c(1), c(1), c(lwork), c(0)
-    _DHSEQR(
-        b"E", b"N", ctypes.byref(nn), ctypes.byref(one), ctypes.byref(nn), h.ctypes.data_as(dp),
-        ctypes.byref(nn), wr.ctypes.data_as(dp), wi.ctypes.data_as(dp), z.ctypes.data_as(dp),
-        ctypes.byref(ldz), work.ctypes.data_as(dp), ctypes.byref(lw), ctypes.byref(info),
-    )
+    nn, one, info = c(n), c(1), c(0)
+    ref = ctypes.byref
+    if _DLAHQR is not None and n <= _LAHQR_MAX:
+        no = c(0)
+        _DLAHQR(
+            ref(no), ref(no), ref(nn), ref(one), ref(nn), h.ctypes.data_as(_DP), ref(nn),
+            wr.ctypes.data_as(_DP), wi.ctypes.data_as(_DP), ref(one), ref(nn),
+            z.ctypes.data_as(_DP), ref(one), ref(info),
+        )
+    elif _DHSEQR is not None:
+        lwork = 11 * n
+        work = np.empty(lwork)
+        lw = c(lwork)
+        _DHSEQR(
+            b"E", b"N", ref(nn), ref(one), ref(nn), h.ctypes.data_as(_DP), ref(nn),
+            wr.ctypes.data_as(_DP), wi.ctypes.data_as(_DP), z.ctypes.data_as(_DP), ref(one),
+            work.ctypes.data_as(_DP), ref(lw), ref(info),
+        )
+    else:
+        info.value = -1
     if info.value != 0:
         return np.linalg.eigvals(Hk)
     return wr + 1j * wi
@@ -325,20 +344,17 @@ class Hamiltonian:
             np.negative(w[:n], out=Jw[n:])
             w = dot(W, w)
             Uk = U[: r + 2]
-            # classical Gram-Schmidt against V and J V, repeated when the first pass cancels
-            # more than 3/4 of the vector (||W v||^2 = ||c||^2 + ||w||^2: the selective
-            # reorthogonalisation of Daniel, Gragg, Kaufman & Stewart 1976, "Reorthogonalization
-            # and stable algorithms for updating the Gram-Schmidt QR factorization", with 1/4
-            # instead of their 1/sqrt(2), checked against dense eigenvalues in
-            # tests/test_hinfnorm.py); the rare breakdown is handled below
+            # classical Gram-Schmidt against V and J V, twice ("twice is enough": Giraud, Langou
+            # & Rozloznik 2005, "The loss of orthogonality in the Gram-Schmidt orthogonalization
+            # process"; skipping the second pass when the first cancels little, even by a
+            # criterion as loose as 1/4 of the vector, cost up to five digits of the eigenvalues
+            # here); the rare breakdown is handled below
             c = dot(Uk, w)
             w -= dot(c, Uk)
+            c2 = dot(Uk, w)
+            w -= dot(c2, Uk)
+            c += c2
             after2 = float(dot(w, w))
-            if after2 < 0.0625 * (after2 + float(dot(c, c))):
-                c2 = dot(Uk, w)
-                w -= dot(c2, Uk)
-                c += c2
-                after2 = float(dot(w, w))
             coef[k, : r + 2] = c
             if k + 1 == n:
                 break
