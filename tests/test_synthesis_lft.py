@@ -245,6 +245,14 @@ def test_sampled_block_is_control_c2d_tustin_with_exact_derivatives(name):
                 exact[i][k], (plus[i] - minus[i]) / (2 * h), rtol=1e-5, atol=1e-8
             )
     np.testing.assert_allclose(blk.pack(**blk.unpack(theta)), theta, rtol=1e-12, atol=1e-14)
+    # the adjoint pull-back of a gradient with respect to Kt = [[Ad, Bd], [Cd, Dd]]
+    ns = blk.n_states
+    GK = np.random.default_rng(8).standard_normal((ns + blk.n_out, ns + blk.n_in))
+    dKt = np.concatenate([np.concatenate([exact[0], exact[1]], axis=2),
+                          np.concatenate([exact[2], exact[3]], axis=2)], axis=1)
+    np.testing.assert_allclose(blk.parameter_gradient(theta, GK),
+                               np.tensordot(dKt, GK, axes=([1, 2], [0, 1])), rtol=1e-9,
+                               atol=1e-12)
 
 
 def test_sampled_errors():

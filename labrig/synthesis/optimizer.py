@@ -295,6 +295,12 @@ class Objective:
         return cl if np.all(np.isfinite(cl.Acl)) else None
 
     def _theta_gradient(self, theta: np.ndarray, GK: np.ndarray) -> np.ndarray:
+        """``GK`` (a gradient with respect to ``Kt``) pulled back to the parameters: by the
+        controller's own ``parameter_gradient`` where it has one (a sampled law's adjoint Tustin
+        map), else by contracting with ``dKt/dtheta``."""
+        pullback = getattr(self.controller, "parameter_gradient", None)
+        if pullback is not None:
+            return pullback(theta, GK)
         dK = controller_gain_derivatives(self.controller, theta)
         return np.tensordot(dK, GK, axes=([1, 2], [0, 1]))
 

@@ -408,6 +408,31 @@ class Sampled(Tunable):
             dD + dC @ MB + C @ MdAM @ B + CM @ dB,
         )
 
+    def parameter_gradient(self, theta: np.ndarray, GK: np.ndarray) -> np.ndarray:
+        """Gradient with respect to ``theta`` of ``sum(GK * Kt)``, ``Kt = [[Ad, Bd], [Cd, Dd]]``
+        the sampled matrices (``GK`` of shape (ns + n_out, ns + n_in): a gradient with respect to
+        ``Kt``), by the adjoint of the Tustin map: the gradient with respect to the continuous
+        matrices, contracted once with the block's derivatives. The same vector as contracting
+        ``GK`` with :meth:`derivatives`, without forming the sampled derivatives."""
+        theta = self._check(theta)
+        (A, B, C, _), M, r = self._parts(theta)
+        ns = self.n_states
+        GA, GB, GC, GD = GK[:ns, :ns], GK[:ns, ns:], GK[ns:, :ns], GK[ns:, ns:]
+        Ad = (2.0 / self.dt * np.eye(ns) + A) @ M
+        Mt = M.T
+        # adjoints of dAd = (I + Ad) dA M, dBd = r (M dA M B + M dB), dCd = r (dC M + C M dA M),
+        # dDd = dD + dC M B + C M dA M B + C M dB
+        CtGD = C.T @ GD
+        inner = r * GB @ B.T + r * C.T @ GC + CtGD @ B.T
+        gA = (np.eye(ns) + Ad).T @ GA @ Mt + Mt @ inner @ Mt
+        gB = Mt @ (r * GB + CtGD)
+        gC = (r * GC + GD @ B.T) @ Mt
+        dA, dB, dC, dD = self.block.derivatives(theta)
+        return (np.tensordot(dA, gA, axes=([1, 2], [0, 1]))
+                + np.tensordot(dB, gB, axes=([1, 2], [0, 1]))
+                + np.tensordot(dC, gC, axes=([1, 2], [0, 1]))
+                + np.tensordot(dD, GD, axes=([1, 2], [0, 1])))
+
     def statespace(
         self,
         theta: np.ndarray,
