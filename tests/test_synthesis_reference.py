@@ -13,7 +13,10 @@ import pytest
 from _compleib import load_compleib
 
 from labrig.models import plant_from_calibration
+from labrig.models.plate import plate
 from labrig.synthesis import (
+    Decentralized,
+    LocalBlock,
     augmented_plant,
     hinfnorm,
     hinfsyn_reference,
@@ -60,11 +63,13 @@ def test_compleib_full_order_bound_and_verified_controller(name):
 
 
 def test_routes_on_compleib():
-    """Singular problems (D12 or D21 rank deficient) take the LMI route; AC8, regular, SB10AD."""
+    """Singular problems (D12 or D21 rank deficient) take the LMI route; AC8, regular, the exact
+    Riccati bisection."""
     P, ny, nu = load_compleib("HE1")  # D21 = 0
     assert hinfsyn_reference(P, ny, nu).method == "lmi"
     P, ny, nu = load_compleib("AC8")
-    assert hinfsyn_reference(P, ny, nu).method == "sb10ad"
+    ref = hinfsyn_reference(P, ny, nu)
+    assert ref.method == "riccati" and ref.regularization == 0.0
 
 
 def test_regular_compleib_problems_agree_with_sb10ad():
@@ -142,6 +147,31 @@ def test_lightly_damped_fem_beam_lmi_and_exact_riccati_agree():
     assert exact.gamma == pytest.approx(_verified_by_ab13dd(P, exact, ny, nu), rel=1e-5)
 
 
+def test_plate_fem_bound_against_lmi_and_a_structured_law():
+    """The plate FEM (12 x 12 mesh, 4 modes, a force disturbance, 25 patch pairs) with the lab's
+    weight: B2 ~ 1e-3 and C2 ~ 300, where the unscaled Riccati test accepted levels 7 % below the
+    optimum. The bound agrees with the LMI bound, its controller comes within 1e-4 of it, and a
+    stabilising decentralized law ``u_i = -p s/(s + fc) y_i`` that damps the plate (norm below the
+    open loop's) stays above it."""
+    G = plate(n_x=12, n_y=12).state_space(4, forces={"f": (0.30, 0.34)})
+    actuators = [f"act{i:02d}" for i in range(1, 26)]
+    sensors = [f"sen{i:02d}" for i in range(1, 26)]
+    aug = augmented_plant(G, actuators, sensors, {"sen13": performance_weight()},
+                          disturbances=["f"], control_penalty={a: 0.01 for a in actuators},
+                          noise=1e-3)
+    P, ny, nu = aug.P, aug.nmeas, aug.ncon
+    ref = hinfsyn_reference(P, ny, nu)
+    assert ref.method == "riccati" and ref.regularization == 0.0
+    assert lmi_bound(split_plant(P, ny, nu)).gamma == pytest.approx(ref.bound, rel=1e-5)
+    assert ref.bound <= ref.gamma <= ref.bound * (1 + 1e-4)
+    assert ref.gamma == pytest.approx(_verified_by_ab13dd(P, ref, ny, nu), rel=1e-5)
+    block = Decentralized(LocalBlock(), 25)
+    closed = lft(P, block.statespace(block.pack(p=1000.0, fc=10.0)), ny, nu)
+    assert np.max(np.linalg.eigvals(closed.A).real) < 0
+    open_loop = lft(P, block.statespace(block.pack(p=0.0, fc=10.0)), ny, nu)
+    assert ref.bound < hinfnorm(closed)[0] < hinfnorm(open_loop)[0]
+
+
 def test_sb10ad_route_and_riccati_route_agree():
     """A plant meeting SB10AD's rank conditions: SB10AD and the exact bisection give the same
     bound and verified level."""
@@ -152,8 +182,8 @@ def test_sb10ad_route_and_riccati_route_agree():
     D[nz:, nw - 1] = 1.0  # D21 full row rank
     P = control.ss(rng.standard_normal((n, n)) - np.eye(n), rng.standard_normal((n, nw + nu)),
                    rng.standard_normal((nz + ny, n)), D)
-    a = hinfsyn_reference(P, ny, nu)
-    b = hinfsyn_reference(P, ny, nu, method="riccati")
+    a = hinfsyn_reference(P, ny, nu, method="sb10ad")
+    b = hinfsyn_reference(P, ny, nu)
     assert a.method == "sb10ad" and b.method == "riccati" and b.regularization == 0.0
     assert a.bound == pytest.approx(b.bound, rel=1e-5)
     assert a.gamma == pytest.approx(b.gamma, rel=1e-4)

@@ -19,8 +19,9 @@ program, solved here with cvxpy and Clarabel).
 Numerics:
 
 - the plant is scaled first: frequency normalised by the median pole magnitude (``s -> w0 s``
-  leaves the H-infinity norm unchanged) and the state diagonally balanced (LAPACK's ``gebal`` on
-  ``[[A, B], [C, 0]]``, as SLICOT TB01ID does);
+  leaves the H-infinity norm unchanged), controls and measurements normalised (unit column norms
+  of ``[B2; D12]``, row norms of ``[C2, D21]``), and the state diagonally balanced (LAPACK's
+  ``gebal`` on ``[[A, B], [C, 0]]``, as SLICOT TB01ID does);
 - on singular problems the optimum is an infimum approached as ``R`` or ``S`` grows without bound,
   which costs an interior-point solver accuracy; the problem is therefore solved again
   (``passes``) with ``R = T_R R~ T_R^T``, ``S = T_S S~ T_S^T`` re-centred on the previous solution
@@ -109,7 +110,15 @@ def _scale(parts: PlantParts) -> _Scaled:
     poles = np.abs(np.linalg.eigvals(A)) if A.size else np.zeros(0)
     w0 = float(np.median(poles)) if poles.size and np.median(poles) > 0 else 1.0
     r = 1.0 / np.sqrt(w0)
-    A, B1, B2, C1, C2 = A / w0, parts.B1 * r, parts.B2 * r, parts.C1 * r, parts.C2 * r
+    # controls and measurements to unit column norms of [B2; D12] and row norms of [C2, D21]: the
+    # kernels the LMIs use are those of the scaled matrices times a diagonal, the level unchanged
+    col = np.linalg.norm(np.vstack([parts.B2 * r, parts.D12]), axis=0)
+    su = 1.0 / np.where(col > 0, col, 1.0)
+    row = np.linalg.norm(np.hstack([parts.C2 * r, parts.D21]), axis=1)
+    sy = 1.0 / np.where(row > 0, row, 1.0)
+    A, B1, C1 = A / w0, parts.B1 * r, parts.C1 * r
+    B2, C2 = parts.B2 * r * su, sy[:, None] * parts.C2 * r
+    D12, D21 = parts.D12 * su, sy[:, None] * parts.D21
     n = A.shape[0]
     B = np.hstack([B1, B2])
     C = np.vstack([C1, C2])
@@ -120,7 +129,7 @@ def _scale(parts: PlantParts) -> _Scaled:
     t = scaling[:n]
     return _Scaled(
         A * t[None, :] / t[:, None], B1 / t[:, None], B2 / t[:, None], C1 * t[None, :],
-        C2 * t[None, :], parts.D11, parts.D12, parts.D21, t, w0,
+        C2 * t[None, :], parts.D11, D12, D21, t, w0,
     )
 
 
@@ -158,10 +167,13 @@ def _solve(p: _Scaled, TR: np.ndarray, TS: np.ndarray) -> tuple[float, np.ndarra
         # cvxpy warns on "optimal_inaccurate"; such a pass is kept and its level judged by the
         # spread over the passes (LmiBound.tol)
         warnings.simplefilter("ignore", UserWarning)
-        problem.solve(
-            solver=cp.CLARABEL, tol_feas=SOLVER_TOL, tol_gap_rel=SOLVER_TOL,
-            tol_gap_abs=SOLVER_TOL,
-        )
+        try:
+            problem.solve(
+                solver=cp.CLARABEL, tol_feas=SOLVER_TOL, tol_gap_rel=SOLVER_TOL,
+                tol_gap_abs=SOLVER_TOL,
+            )
+        except cp.error.SolverError as exc:
+            raise RuntimeError(f"the LMI solver failed: {exc}") from exc
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or g.value is None:
         raise RuntimeError(f"the LMI solver stopped with status {problem.status!r}")
     Rv = TR @ Rt.value @ TR.T

@@ -5,18 +5,22 @@ controller of any order or structure beats (up to ``bound_tol``), and a full-ord
 closed-loop norm on the plant itself, recomputed by :func:`hinfnorm`, is ``gamma >= bound``. Routes
 (``method`` of the result):
 
-- ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), taken when its rank
-  conditions hold (D12 of full column rank, D21 of full row rank), the plant has at most
-  ``SB10AD_MAX_STATES`` states (its gamma iteration took 171 s on the plate's 48-state design
-  plant) and its controller achieves the level it reports (to 1e-4); ``bound`` is that level;
-- ``"riccati"`` on a regular plant (the same rank conditions; larger plants, or SB10AD's controller
-  misses its level): a bisection on gamma with the exact two-Riccati test in the general form with
-  D11 (Doyle, Glover, Khargonekar & Francis 1989, "State-space solutions to standard H2 and
-  H-infinity control problems"; Glover & Doyle 1988, "State-space formulae for all stabilizing
-  controllers that satisfy an H-infinity-norm bound and relations to risk sensitivity") on the
-  plant itself (``regularization = 0``). The test is necessary and sufficient there, so the highest
-  level it rejects is a lower bound: ``bound`` is that level, ``bound_tol`` the bisection's
-  ``rtol``. The controller is SLICOT SB10FD's central controller slightly above the level;
+- ``"riccati"`` on a regular plant (D12 of full column rank, D21 of full row rank): a bisection
+  on gamma with the exact two-Riccati test in the general form with D11 (Doyle, Glover,
+  Khargonekar & Francis 1989, "State-space solutions to standard H2 and H-infinity control
+  problems"; Glover & Doyle 1988, "State-space formulae for all stabilizing controllers that
+  satisfy an H-infinity-norm bound and relations to risk sensitivity") on the plant itself
+  (``regularization = 0``), its controls, measurements and state scaled first (the unscaled test
+  accepted levels 7 % below the optimum on a plate FEM plant whose B2 is 1e-3 and C2 300). The
+  test is necessary and sufficient there, so the highest level it rejects is a lower bound:
+  ``bound`` is that level, ``bound_tol`` the bisection's ``rtol``. The controller is SLICOT
+  SB10FD's central controller slightly above the level;
+- ``"sb10ad"``: python-control's :func:`control.hinfsyn` (SLICOT SB10AD), on request, or on a
+  regular plant of at most ``SB10AD_MAX_STATES`` states when the bisection fails numerically, and
+  then only if its controller achieves the level it reports (to 1e-4); ``bound`` is that level.
+  It is not the first choice: it reported 0.863 on COMPleib EB2 (optimum 1.7676, its controller
+  reaches neither), took 171 s on the plate's 48-state design plant and did not finish in 10
+  minutes on an 11-state plate plant with 25 controls, where the bisection takes about a second;
 - ``"lmi"`` on a singular plant (rank conditions fail) of at most ``LMI_MAX_STATES`` states: the
   Gahinet-Apkarian projected LMIs (:mod:`labrig.synthesis.lmi`) give ``bound``; the controller
   comes from the regularised Riccati route below. A singular problem's optimum is an infimum that
@@ -38,7 +42,7 @@ Example::
     >>> P = control.ss([[1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [2, 0]])
     >>> ref = hinfsyn_reference(P, nmeas=1, ncon=1)
     >>> ref.method, ref.gamma >= ref.bound * (1 - ref.bound_tol)
-    ('sb10ad', True)
+    ('riccati', True)
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ from labrig.synthesis.lft import PlantParts, lft, split_plant
 from labrig.synthesis.lmi import LMI_MAX_STATES, lmi_bound
 
 SB10AD_MAX_STATES = 20
-"""Largest plant order for which ``method="auto"`` tries SB10AD on a regular plant."""
+"""Largest plant order for which ``method="auto"`` falls back to SB10AD on a regular plant."""
 
 METHODS = ("auto", "sb10ad", "riccati", "lmi")
 
@@ -110,7 +114,10 @@ def _stable_subspace_ric(H: np.ndarray, tol: float) -> np.ndarray | None:
     """Stabilising solution X of the Riccati equation of Hamiltonian H, or None when H is not in
     dom(Ric) (eigenvalues on the imaginary axis, or a singular X1)."""
     n = H.shape[0] // 2
-    T, Z, sdim = scipy.linalg.schur(H, sort="lhp")
+    try:
+        T, Z, sdim = scipy.linalg.schur(H, sort="lhp")
+    except np.linalg.LinAlgError:  # eigenvalues too close to the axis to be separated
+        return None
     lam = _quasi_triangular_eigvals(T)
     if np.min(np.abs(lam.real)) <= tol * max(1.0, float(np.max(np.abs(lam)))):
         return None
@@ -265,18 +272,13 @@ def hinfsyn_reference(
     if method == "lmi":
         return _lmi_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22, regular)
     if regular:
-        early = None
-        if method == "auto" and n <= SB10AD_MAX_STATES:
-            early = _sb10ad_reference(P, P0, nmeas, ncon, undo_d22)
-            if early is not None and early.gamma <= early.gamma_reported * (1 + 1e-4):
-                return early
         exact = _riccati_route(P, P0, nmeas, ncon, 0.0, rtol, undo_d22)
         if exact is not None:
-            if early is not None and early.gamma < exact.gamma:
-                # the exact bisection's bound with SB10AD's better controller
-                return ReferenceResult(early.gamma, early.gamma_reported, early.controller,
-                                       "riccati", 0.0, exact.bound, exact.bound_tol)
             return exact
+        if method == "auto" and n <= SB10AD_MAX_STATES:
+            found = _sb10ad_reference(P, P0, nmeas, ncon, undo_d22)
+            if found is not None and found.gamma <= found.gamma_reported * (1 + 1e-4):
+                return found
     if method == "auto" and n <= LMI_MAX_STATES:
         return _lmi_reference(P, P0, nmeas, ncon, regularization, rtol, undo_d22, regular)
     return _no_controller_check(_regularised_reference(P, P0, nmeas, ncon, regularization, rtol,
@@ -364,6 +366,31 @@ def _regularised_reference(
                            best.regularization, min(min(levels), best.gamma), max(change, rtol))
 
 
+def _balanced(
+    P: control.StateSpace, nmeas: int, ncon: int
+) -> tuple[control.StateSpace, np.ndarray, np.ndarray]:
+    """P with its controls and measurements scaled to unit column norms of ``[B2; D12]`` and row
+    norms of ``[C2, D21]`` (``u = diag(su) u~``, ``y~ = diag(sy) y``) and its state diagonally
+    balanced (LAPACK ``gebal`` on ``[[A, B], [C, 0]]``): the same closed-loop norms, a controller
+    ``K~`` of the scaled plant being ``diag(su) K~ diag(sy)`` for P; returns ``(P~, su, sy)``."""
+    p = split_plant(P, nmeas, ncon)
+    n, nw, nu, nz, ny = p.sizes
+    col = np.linalg.norm(np.vstack([p.B2, p.D12]), axis=0)
+    row = np.linalg.norm(np.hstack([p.C2, p.D21]), axis=1)
+    su = 1.0 / np.where(col > 0, col, 1.0)
+    sy = 1.0 / np.where(row > 0, row, 1.0)
+    B = np.hstack([p.B1, p.B2 * su[None, :]])
+    C = np.vstack([p.C1, sy[:, None] * p.C2])
+    D = np.block([[p.D11, p.D12 * su[None, :]], [sy[:, None] * p.D21, sy[:, None] * p.D22 * su]])
+    m = max(B.shape[1], C.shape[0])
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n : n + B.shape[1]], M[n : n + C.shape[0], :n] = p.A, B, C
+    _, (scaling, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    t = scaling[:n]
+    scaled = control.ss(p.A * t[None, :] / t[:, None], B / t[:, None], C * t[None, :], D)
+    return scaled, su, sy
+
+
 def _riccati_route(
     P: control.StateSpace,
     P0: control.StateSpace,
@@ -377,6 +404,7 @@ def _riccati_route(
     regularised by ``eps``, and a controller from SB10FD slightly above the level, verified on P.
     ``bound`` is the highest level the test rejected. None when a step fails numerically."""
     plant = P0 if eps == 0 else _regularise(P0, nmeas, ncon, eps)
+    plant, su, sy = _balanced(plant, nmeas, ncon)
     pr = split_plant(plant, nmeas, ncon)
     lo, hi = 0.0, 1.0
     while not riccati_feasible(pr, hi):
@@ -405,7 +433,8 @@ def _riccati_route(
             Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, nw + nu, nz + ny, ncon, nmeas, level, A, B, C, D)
         except Exception:  # noqa: BLE001 - SB10FD reports an unreachable level by raising
             return False
-        K = undo_d22(control.ss(Ak, Bk, Ck, Dk))
+        K = undo_d22(control.ss(Ak, Bk * sy[None, :], su[:, None] * Ck,
+                                su[:, None] * Dk * sy[None, :]))
         g = _verified(P, K, nmeas, ncon)
         if np.isfinite(g) and (best is None or g < best[0]):
             best = (g, K)
