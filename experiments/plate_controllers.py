@@ -80,6 +80,7 @@ Run: ``labrig run plate-controllers [--rig plate] [--out runs] [--live save] [--
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import ctypes
 import sys
@@ -130,7 +131,6 @@ PULSE_SAMPLES = 10            # ... for this many samples (5 ms at 2 kHz)
 SETTLE_S = 30.0               # time simulated for the impulse metrics (1 % settling)
 RIG_S = 4.0                   # length of each closed-loop run on the rig (s)
 N_TABLE_MODES = 10            # modes in the damping and frequency-shift table
-BOUND_RTOL = 1e-4             # relative tolerance of the full-order bound's solver
 MODULUS_MARGIN = 0.5          # required 1/||S||_inf of the sampled loop (||S|| <= 2, 6 dB)
 QUICK = {"design_modes": 3, "starts": 0, "max_iterations": 4, "settle_s": 5.0, "rig_s": 0.5,
          "sim_modes": 6, "mesh": 12, "workers": 1, "gradient_sampling": False}
@@ -217,9 +217,9 @@ def main(argv: list[str] | None = None) -> int:
 
         # --- the full-order bound ---------------------------------------------------------------
         try:
-            bound, gamma_ref, ref_note = _full_order_reference(P, nmeas, ncon)
+            bound, bound_tol, gamma_ref, ref_note = _full_order_reference(P, nmeas, ncon)
         except Exception as exc:  # noqa: BLE001 - the table says why the bound is missing
-            bound = gamma_ref = float("nan")
+            bound = bound_tol = gamma_ref = float("nan")
             ref_note = f"not computed: {type(exc).__name__}: {exc}"
         run.event("full_order_reference", f"bound = {bound:.6g}, its controller's gamma = "
                                           f"{gamma_ref:.6g} ({ref_note})")
@@ -229,19 +229,44 @@ def main(argv: list[str] | None = None) -> int:
         structures = _structures(dt)
         results = {}
         synth_s = {}
-        for name in LAWS:
+
+        def design(name: str, executor=None) -> None:
             initial, default = _starts(name, results)
             t0 = time.monotonic()
             res = hinfstruct(P, structures[name], nmeas, ncon, starts=starts,
                              seed=run.seeds["hinfstruct"], initial=initial,
-                             default_start=default, workers=workers, options=options,
-                             constraint=margin_plant)
+                             default_start=default, workers=workers, executor=executor,
+                             options=options, constraint=margin_plant)
             synth_s[name] = time.monotonic() - t0
             results[name] = res
+
+        # dependencies: both relaxed laws and the distributed uniform law start from laws tuned
+        # before; the decentralized relaxed and the distributed uniform law are independent, so
+        # their three starts share the worker processes
+        synth_started = time.monotonic()
+        if workers > 1:
+            with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool, \
+                    concurrent.futures.ThreadPoolExecutor(max_workers=2) as threads:
+                design("decentralized_uniform", pool)
+                pair = [threads.submit(design, n, pool)
+                        for n in ("decentralized_relaxed", "distributed_uniform")]
+                for future in pair:
+                    future.result()
+                design("distributed_relaxed", pool)
+        else:
+            for name in LAWS:
+                design(name)
+        synth_wall = time.monotonic() - synth_started
+        for name in LAWS:
+            res = results[name]
             K = _labelled(structures[name].continuous(res.params))
             run.save_controller(name, K, gamma=res.gamma, n_params=structures[name].n_params,
                                 synthesis_s=synth_s[name], values=_values_text(res),
-                                sampled_as=f"tustin at {rate:g} Hz")
+                                sampled_as=f"tustin at {rate:g} Hz",
+                                modulus_margin=MODULUS_MARGIN / res.constraint_norm,
+                                starts="; ".join(
+                                    f"{i.origin}: gamma {i.gamma:.6g}, {i.iterations}, "
+                                    f"{i.time_s:.1f} s, {i.status}" for i in res.info))
             run.save_controller(f"{name}_sampled", _labelled(res.controller), gamma=res.gamma,
                                 description="the law as the loop runs it (Tustin)")
             run.event("synthesis", f"{name}: gamma = {res.gamma:.6g} in {synth_s[name]:.1f} s")
@@ -276,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics[name] = (imp.peak, imp.settling_time_s, float(np.max(np.abs(u))))
         gammas = np.array([gamma_open] + [results[n].gamma for n in LAWS])
         # no law can beat the full-order bound (up to the solver's tolerance)
-        below_bound = [n for n in LAWS if results[n].gamma < bound * (1 - BOUND_RTOL)]
+        below_bound = [n for n in LAWS if results[n].gamma < bound * (1 - bound_tol)]
         if below_bound:
             run.event("below_full_order_bound", f"{', '.join(below_bound)} below the full-order "
                                                 f"bound {bound:.6g} ({ref_note})")
@@ -361,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         run.save_array("frequency_shift", shift, rows=rows, unit="%")
         run.metric("gamma_open_loop", gamma_open, "1")
         run.metric("gamma_full_order", bound, "1")
+        run.metric("gamma_full_order_tolerance", bound_tol, "1")
         run.metric("gamma_full_order_controller", gamma_ref, "1")
         reductions = {}
         for n in LAWS:
@@ -395,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         ]
         elapsed = time.monotonic() - started
         run.metric("run_time", elapsed, "s")
+        run.metric("synthesis_time", synth_wall, "s")
 
     print(f"plate-controllers: sampled design at {rate:g} Hz (zero-order hold, one sample of "
           f"latency, Tustin laws) on {design_modes} modes; w = {DISTURBANCE} disturbance + sensor "
@@ -404,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  WARNING: {', '.join(below_bound)} below the full-order bound: the bound's solver "
               "missed the optimum")
     print(f"  {'law':<22}{'gamma':>8}{'/bound':>7}{'params':>7}{'peak':>9}{'settle s':>9}"
-          f"{'u max V':>8}{'|z| design/rig':>17}{'margin':>7}"
+          f"{'u max V':>8}{'|z| design/rig':>19}{'margin':>7}"
           f"{'rig RMS red. % meas/design/rig-model':>37}{'time s':>8}")
     for i, n in enumerate(rows):
         red = (f"{reductions[n][0]:12.1f} /{reductions[n][1]:6.1f} /{reductions[n][2]:6.1f}"
@@ -414,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
         margin = f"{stability[n][1]:7.3f}" if np.isfinite(stability[n][1]) else f"{'-':>7}"
         print(f"  {n:<22}{gammas[i]:8.4g}{gammas[i] / bound:7.3f}{n_params[i]:7d}"
               f"{1e3 * metrics[n][0]:7.2f}mV{metrics[n][1]:9.2f}{metrics[n][2]:8.2f}"
-              f"{stability[n][0]:9.5f}/{stability_rig[n][0]:7.5f}{margin}{red:>37}"
+              f"{stability[n][0]:10.6f}/{stability_rig[n][0]:8.6f}{margin}{red:>37}"
               f"{synth_s.get(n, 0.0):8.1f}")
     print("  tuned values (fc in rad/s; relaxed laws: range over the 25 nodes):")
     for n in LAWS:
@@ -429,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{n}: {clamps[n]}" for n in rows) + "; late samples "
           + str(sum(late.values())))
     print(f"  run {run.id}: {run.path} ({elapsed:.1f} s; synthesis "
-          f"{sum(synth_s.values()):.1f} s); figures: " + ", ".join(p.name for p in figures))
+          f"{synth_wall:.1f} s); figures: " + ", ".join(p.name for p in figures))
     return 0
 
 
@@ -465,23 +492,23 @@ def _simulator_calibration(cal, args, q: dict) -> tuple[str | None, str]:
 
 
 def _full_order_reference(P: control.StateSpace, nmeas: int,
-                          ncon: int) -> tuple[float, float, str]:
-    """The optimal full-order level of the sampled plant P: ``(bound, gamma, note)``.
+                          ncon: int) -> tuple[float, float, float, str]:
+    """The optimal full-order level of the sampled plant P: ``(bound, bound_tol, gamma, note)``.
 
     ``hinfsyn_reference`` runs on the continuous plant ``P_c`` whose Tustin discretisation is P
     (``bilinear_continuous``). The bilinear map takes the closed loop of ``P_c`` with any
     controller ``K_c`` onto the closed loop of P with ``c2d(K_c, "tustin")`` and maps the
     imaginary axis onto the unit circle, so every closed-loop norm and hence the optimal level is
-    the same. ``bound`` is the reference's optimal level (transitional: its verified ``gamma``
-    where the reference gives no ``bound`` yet); ``gamma`` is the norm of its controller, mapped
-    back, on P itself."""
+    the same. ``bound`` is the reference's optimal level (no controller does better, up to the
+    relative ``bound_tol``); ``gamma`` is the norm of its controller, mapped back, on P
+    itself."""
     Pc = bilinear_continuous(P)
     ref = hinfsyn_reference(Pc, nmeas, ncon)
-    bound = float(getattr(ref, "bound", ref.gamma))
     Kz = control.c2d(ref.controller, P.dt, "tustin")
     gamma = _norm(lft(P, Kz, nmeas, ncon))
-    return bound, gamma, f"{ref.method} on the bilinear continuous equivalent, order " \
-                         f"{ref.controller.nstates}, controller verified on the sampled plant"
+    return float(ref.bound), float(ref.bound_tol), gamma, (
+        f"{ref.method} on the bilinear continuous equivalent, order {ref.controller.nstates}, "
+        "controller verified on the sampled plant")
 
 
 def _norm(sys: control.StateSpace) -> float:

@@ -36,11 +36,14 @@ def test_plate_controllers_quick_run(tmp_path, capsys):
         col = {c: table[:, cols.index(c)] for c in cols}
         m = res.metrics
         g_open, g_ref = m["gamma_open_loop"].value, m["gamma_full_order"].value
-        assert np.isfinite(g_ref) and 0 < g_ref < g_open
+        tol = m["gamma_full_order_tolerance"].value
+        assert np.isfinite(g_ref) and 0 < g_ref < g_open and 0 <= tol < 1e-3
+        # the bound's own controller, verified on the sampled plant, is not below it
+        assert m["gamma_full_order_controller"].value >= g_ref * (1 - tol)
         for i, law in enumerate(LAWS, 1):
             gamma = col["gamma"][i]
             assert gamma == m[f"gamma_{law}"].value
-            assert g_ref * (1 - 1e-6) <= gamma < g_open, law        # between bound and open loop
+            assert g_ref * (1 - tol) <= gamma < g_open, law         # between bound and open loop
             assert law in res.controllers
             K = res.controllers[law]
             assert K.input_labels == [f"sen{k:02d}" for k in range(1, 26)]
