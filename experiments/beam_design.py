@@ -45,7 +45,9 @@ What it does, in order (each step is a section of ``main`` below):
    spectral abscissa of -0.1 w0 = -50 rad/s, is out of reach for any controller (the beam's
    modes have 1 % damping, -0.6 rad/s at 10 Hz), and chasing it for the whole iteration budget
    left the H-infinity phase in poorer minima (gamma 1.2 instead of 0.65 on the same model)
-   and took most of the time. The full-order optimum of the same plant
+   and took most of the time. BFGS alone (no gradient-sampling refinement, which halves the
+   time) reaches gamma 0.73-0.76 on the models tried, against 0.72 with it, and the same
+   99.9 % at 80 Hz (``--gradient-sampling`` turns it on). The full-order optimum of the same plant
    (:func:`labrig.synthesis.hinfsyn_reference`) is printed next to it (``--no-reference``
    skips it).
 4. Discretisation for the loop rate by the bilinear (Tustin) transform prewarped at 80 Hz, so the
@@ -107,6 +109,7 @@ ROLLOFF_SPREAD = (0.8, 1.0, 1.25)  # its three poles at these multiples of START
 STARTS = 1                   # random starts, besides the resonant start (2 starts: 2 cores)
 MAX_ITERATIONS = 60          # per start and phase (about 1.5 s of CPU each here)
 STAB_MARGIN = 1e-4           # stabilisation phase target, in units of w0: stable is enough
+GRADIENT_SAMPLING = False    # BFGS alone; --gradient-sampling refines (twice the time)
 SEED = 0
 MODEL_NAME = "beam14"        # the identified model's name in a beam-identify run
 READINGS_MODEL_NAME = "beam14_readings"  # the same with the sensor's front end (newer runs)
@@ -129,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None,
                         help="processes for the starts (default: all cores)")
     parser.add_argument("--seed", type=int, default=SEED, help=f"seed of the starts ({SEED})")
+    parser.add_argument("--gradient-sampling", action="store_true", default=GRADIENT_SAMPLING,
+                        help="refine each start by gradient sampling after BFGS (about twice "
+                             "the design time, gamma a few %% lower)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the full-order reference level")
     args = parser.parse_args(argv)
@@ -152,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
               "max_sensitivity": MAX_SENSITIVITY, "wd_damping": WD_DAMPING,
               "rolloff_hz": list(ROLLOFF_HZ), "latency_samples": LATENCY_SAMPLES,
               "u_max_v": u_max, "sample_rate_hz": rate, "starts": args.starts,
-              "max_iterations": args.max_iterations, "discretisation": "tustin, prewarped at "
+              "max_iterations": args.max_iterations,
+              "gradient_sampling": args.gradient_sampling, "discretisation": "tustin, prewarped at "
               f"{FREQUENCY_HZ:g} Hz"}
     record = CalibrationOnly(cal.name, str(cal.path), cal.text, [])
 
@@ -176,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         result = hinfstruct(Ps, block, nmeas=1, ncon=1, starts=args.starts, seed=args.seed,
                             workers=args.workers,
                             options=Options(max_iterations=args.max_iterations,
-                                            stab_margin=STAB_MARGIN))
+                                            stab_margin=STAB_MARGIN,
+                                            gradient_sampling=args.gradient_sampling))
         synthesis_s = time.monotonic() - t_syn
         K = time_scaled(result.controller, 1.0 / w0)
         K = control.ss(K.A, K.B, K.C, K.D, inputs=[SENSOR], outputs=[CONTROL])

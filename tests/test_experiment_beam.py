@@ -1,5 +1,5 @@
 """The beam chain end to end on the simulated FEM beam: beam-identify (short record), beam-design
-(fewer iterations), beam-80hz at reduced length; the reduction is recomputed from the raw sensor
+(one start), beam-80hz at reduced length; the reduction is recomputed from the raw sensor
 stream of the run file. Plus the design's building blocks against independent references."""
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         "--validation-periods", "2", "--seed", "3"]) == 0
     assert run_experiment("beam-design", [
         "--rig", cal, "--out", runs, "--live", "off", "--starts", "0",
-        "--max-iterations", "5", "--workers", "1", "--no-reference"]) == 0
+        "--workers", "1", "--no-reference"]) == 0
     design_out = capsys.readouterr().out
     assert "predicted sensitivity at 80 Hz" in design_out
     assert run_experiment("beam-80hz", [
@@ -78,7 +78,7 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert run.results.metrics["closed_loop_spectral_radius"].value < 1.0
         predicted = run.results.metrics["predicted_reduction_percent"].value
         # the discrete loop on the identified model amplifies no band by more than 6 dB (the
-        # quick design may leave gamma a little above 1 at the notch's skirt; it says so)
+        # one-start design may leave gamma a little above 1 at the notch's skirt; it says so)
         gamma = run.results.metrics["gamma"].value
         assert ("WARNING: gamma > 1" in design_out) == (gamma > 1)
         predicted_max_s = run.results.metrics["max_sensitivity"].value
@@ -104,7 +104,7 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert metrics["amplitude_before_v"].value == pytest.approx(before, rel=1e-9)
         assert run.headline[0] == "reduction_percent"
         assert f"reduction: {red.percent:.1f} % ({red.db:.1f} dB)" in printed
-        # the quick design (5 iterations from the resonant start) already removes almost all of
+        # the one-start design (the resonant start alone, in this process) removes almost all of
         # the 80 Hz response, and the FEM rig (noise, quantisation, unmodelled modes, latency)
         # agrees with the prediction on the identified model
         assert red.percent >= 95.0
