@@ -10,6 +10,7 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 from _compleib import load_compleib
 
 from labrig.models import plant_from_calibration
@@ -210,6 +211,34 @@ def test_riccati_test_brackets_the_level():
     assert riccati_feasible(parts, ref.gamma_reported * 1.001)
     assert not riccati_feasible(parts, ref.gamma_reported * 0.999)
     assert ref.bound <= ref.gamma
+
+
+def _max_eig_relative(M):
+    return float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()) / max(1.0, float(np.abs(M).max()))
+
+
+@pytest.mark.parametrize("name", ["AC2", "HE3", "EB2"])
+def test_lmi_solution_satisfies_the_lmis_on_the_original_plant(name):
+    """The returned R, S (mapped back from the scaled coordinates) satisfy the Gahinet-Apkarian
+    LMIs of the plant as given, strictly at a level 0.1 % above the optimum."""
+    P, ny, nu = load_compleib(name)
+    p = split_plant(P, ny, nu)
+    res = lmi_bound(p)
+    R, S, g = res.R, res.S, res.gamma * 1.001
+    (n, nw, _, nz, _) = p.sizes
+    NR = scipy.linalg.null_space(np.hstack([p.B2.T, p.D12.T]))
+    NS = scipy.linalg.null_space(np.hstack([p.C2, p.D21]))
+    M1 = np.block([[p.A @ R + R @ p.A.T, R @ p.C1.T, p.B1],
+                   [p.C1 @ R, -g * np.eye(nz), p.D11],
+                   [p.B1.T, p.D11.T, -g * np.eye(nw)]])
+    W1 = scipy.linalg.block_diag(NR, np.eye(nw))
+    M2 = np.block([[S @ p.A + p.A.T @ S, S @ p.B1, p.C1.T],
+                   [p.B1.T @ S, -g * np.eye(nw), p.D11.T],
+                   [p.C1, p.D11, -g * np.eye(nz)]])
+    W2 = scipy.linalg.block_diag(NS, np.eye(nz))
+    assert _max_eig_relative(W1.T @ M1 @ W1) < -1e-10
+    assert _max_eig_relative(W2.T @ M2 @ W2) < -1e-10
+    assert _max_eig_relative(-np.block([[R, np.eye(n)], [np.eye(n), S]])) < 1e-9
 
 
 def test_lmi_bound_argument_errors():
