@@ -72,7 +72,17 @@ AGREE = 1e-6
 class LmiBound:
     """``gamma``: the lowest level over the passes; ``tol``: its estimated relative accuracy;
     ``levels``: the level of each pass; ``R``, ``S`` (shape (n, n)): the solution of the pass that
-    reached ``gamma``, in the coordinates of the plant as given; ``solve_time_s``: wall time."""
+    reached ``gamma``, in the coordinates of the plant as given; ``solve_time_s``: wall time.
+
+    Example::
+
+        >>> import control
+        >>> from labrig.synthesis.lft import split_plant
+        >>> P = control.ss([[-1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [0, 0]])
+        >>> res = lmi_bound(split_plant(P, 1, 1))
+        >>> res.R.shape, len(res.levels) >= 1
+        ((1, 1), True)
+    """
 
     gamma: float
     tol: float

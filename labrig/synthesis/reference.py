@@ -74,7 +74,16 @@ class ReferenceResult:
     ``controller`` on the plant (``>= bound``); ``gamma_reported``: the level the solver reported
     for its controller (SB10AD's gamma, or the bisection level); ``method``: ``"sb10ad"``,
     ``"riccati"`` or ``"lmi"``; ``regularization``: the eps of the plant the controller was
-    designed on (0: the plant itself)."""
+    designed on (0: the plant itself).
+
+    Example::
+
+        >>> import control
+        >>> P = control.ss([[-1.0]], [[1.0, 1.0]], [[1.0], [0.0], [1.0]], [[0, 0], [0, 1], [0, 0]])
+        >>> ref = hinfsyn_reference(P, 1, 1)
+        >>> round(ref.bound, 4), ref.bound <= ref.gamma
+        (0.7071, True)
+    """
 
     gamma: float
     gamma_reported: float
