@@ -110,8 +110,6 @@ def _openblas_thread_controls() -> tuple[tuple[Callable[..., int], Callable[...,
                 put.restype, put.argtypes = None, [ctypes.c_int]
                 controls.append((get, put))
                 break
-        if controls and lib is None:
-            break
     return tuple(controls)
 
 
