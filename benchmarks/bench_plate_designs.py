@@ -12,9 +12,9 @@ uniform optimum; relaxed laws: default start and the uniform optimum, in paralle
 
 Prints, per law: tuned parameters, gamma, gamma over the open-loop norm, the modulus margin
 reached, wall and CPU time (this process and its workers), and the wall time as a multiple of an
-anchor measured in the same run: 100 SLICOT AB13DD evaluations (``control.linfnorm``) of the
-open-loop ``w -> z`` of the same sampled plant. Run: ``python benchmarks/bench_plate_designs.py
-[workers]`` (default 2).
+anchor measured in the same run: 20 SLICOT AB13DD evaluations (``control.linfnorm``) of the
+open-loop ``w -> z`` of the same sampled plant (one BLAS thread, as in the design). Run:
+``python benchmarks/bench_plate_designs.py [workers]`` (default 2).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from labrig.models import plant_from_calibration
 from labrig.synthesis import augmented_plant, hinfstruct, lft, performance_weight
 
 ROOT = Path(__file__).resolve().parents[1]
+ANCHOR_REPEATS = 20
 
 
 def _experiment():
@@ -74,19 +75,19 @@ def main(workers: int) -> None:
     zero = control.ss(np.zeros((0, 0)), np.zeros((0, nmeas)), np.zeros((ncon, 0)),
                       np.zeros((ncon, nmeas)), dt)
     open_loop = lft(P, zero, nmeas, ncon)
-    gamma_ol = pc._norm(open_loop)
-    t0 = time.perf_counter()
-    for _ in range(100):
-        control.linfnorm(open_loop)
-    anchor = time.perf_counter() - t0
     structures = pc._structures(dt)
-    print(f"open-loop gamma {gamma_ol:.5g}; anchor (100 x AB13DD on w -> z): {anchor:.3f} s; "
-          f"{workers} worker processes")
-    print(f"{'law':24s} {'params':>6s} {'gamma':>9s} {'/open':>7s} {'margin':>7s} "
-          f"{'wall s':>7s} {'CPU s':>7s} {'wall/anchor':>11s}")
     results: dict = {}
-    total_wall, cpu0 = time.perf_counter(), _cpu_s()
-    with pc.single_threaded_blas():
+    with pc.single_threaded_blas():  # as the experiment runs (the anchor too)
+        gamma_ol = pc._norm(open_loop)
+        t0 = time.perf_counter()
+        for _ in range(ANCHOR_REPEATS):
+            control.linfnorm(open_loop)
+        anchor = time.perf_counter() - t0
+        print(f"open-loop gamma {gamma_ol:.5g}; anchor ({ANCHOR_REPEATS} x AB13DD on w -> z): "
+              f"{anchor:.3f} s; {workers} worker processes")
+        print(f"{'law':24s} {'params':>6s} {'gamma':>9s} {'/open':>7s} {'margin':>7s} "
+              f"{'wall s':>7s} {'CPU s':>7s} {'wall/anchor':>11s}")
+        total_wall, cpu0 = time.perf_counter(), _cpu_s()
         for name in pc.LAWS:
             initial, default = pc._starts(name, results)
             t0, c0 = time.perf_counter(), _cpu_s()

@@ -8,10 +8,13 @@ The laws (``labrig.synthesis``), node i = patch i, neighbours of the 5 x 5 grid:
 - distributed uniform:    ``u_i = -s/(s+fc) (p1 y_i + p2 sum_{j in E(i)} y_j)`` (3);
 - distributed relaxed:    ``(p1_i, p2_i, fc_i)`` per node (75).
 
-Each is tuned by ``hinfstruct`` (nonsmooth BFGS with gradient sampling over several starts, the
-HIFOO approach) on the generalised plant below; a relaxed law starts from its uniform optimum (a
-point of the relaxed parameter space), so it can only improve on it, and the distributed uniform
-law starts from the decentralized uniform one with ``p2 = 0``.
+Each is tuned by ``hinfstruct`` (nonsmooth BFGS with gradient sampling, the HIFOO approach) on
+the generalised plant below. Starts: a relaxed law from its uniform optimum (a point of the
+relaxed parameter space, so it can only improve on it) and, in parallel, from the default (zero
+gains), which ended lower for both relaxed laws; the distributed uniform law from the
+decentralized uniform one with ``p2 = 0`` (its default start reaches the same optimum at twice
+the cost). With two workers the decentralized relaxed and the distributed uniform designs run
+at the same time (three starts on the two processes).
 
 The design is done in discrete time, on the loop the rig runs: ``labrig.loop`` reads the sensors
 at sample k, computes the command and writes it at tick k + 1 (one sample of latency), the DAQ
