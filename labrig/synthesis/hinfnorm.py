@@ -739,7 +739,9 @@ def hinfnorm(
     system (a pole with ``Re p >= 0``, or ``|z| >= 1``, up to rounding) gives ``(math.inf, w)``
     with ``w`` the frequency of that pole.
 
-    Accuracy and method: see the module docstring (Bruinsma & Steinbuch 1990).
+    Accuracy and method: see the module docstring (Bruinsma & Steinbuch 1990). While it runs,
+    numpy's and scipy's OpenBLAS use one thread (restored afterwards): threaded BLAS calls of
+    this size only cost time, and on a busy machine a great deal of it.
 
     Example::
 
