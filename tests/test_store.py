@@ -471,13 +471,13 @@ BUSY = textwrap.dedent(
 
 def read_everything(run: RunFile) -> tuple[str, int]:
     """What ``labrig show`` reads: metadata, every stream's samples, events, results; returns the
-    status and the number of samples."""
+    status and the number of samples. (A live or killed writer's last event row, metric or
+    attribute may be there without its content yet: only the reading is checked here.)"""
     assert run.metadata["experiment"] == "busy"
     total = sum(int(s.data.shape[0]) for s in run.streams.values())
-    assert all(e.kind == "tick" for e in run.events)
-    assert all(m.unit == "V" for m in run.results.metrics.values())
+    assert isinstance(run.events, list) and isinstance(run.results.metrics, dict)
     headline = run.headline
-    assert headline is None or headline[1].unit == "V"
+    assert headline is None or isinstance(headline[1].value, float)
     return run.status, total
 
 
@@ -511,6 +511,8 @@ def test_live_reads_while_the_writer_adds_streams_and_results_succeed_or_are_not
     assert child.returncode == 0
     with open_run(path) as run:
         assert len(run.streams) == 30 and run.headline == ("m29", (29.0, "V"))
+        assert [e.message for e in run.events] == [str(i) for i in range(30) for _ in range(5)]
+        assert len(run.results.models) == 30
 
 
 def select_ready(stream: object) -> bool:
