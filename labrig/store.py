@@ -13,7 +13,9 @@ every sample up to the last flush reads back. :func:`open_run` is the reader.
 A live file has two moments a reader cannot read it: while the writer lays the file out (a
 few milliseconds before SWMR mode starts; HDF5 keeps the file locked), and briefly while the writer
 adds a stream or a result (HDF5's SWMR promises readers only appends to existing datasets, so a
-reader can meet a new object not yet flushed whole). Both raise :class:`RunFileNotReady`;
+reader can meet a new object not yet flushed whole). The first raises :class:`RunFileNotReady`;
+in the second, a stream or result not yet readable is left out of what the reader returns, and
+what cannot be left out (a group's list of members, the root attributes) raises RunFileNotReady.
 ``open_run(path, wait_s=...)`` and :func:`read_run` retry until a deadline.
 
 Example::
