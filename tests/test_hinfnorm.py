@@ -725,6 +725,25 @@ def test_frequency_derivative_against_finite_differences() -> None:
         np.testing.assert_allclose(dG, fd, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("shape", [(1, 25, 25), (1, 30, 9), (1, 9, 30), (3, 25, 25), (1, 4, 3),
+                                   (2, 1, 5), (2, 5, 1)])
+def test_top_singular_triple_against_numpy_svd(shape: tuple[int, int, int]) -> None:
+    # every route of the top singular triple (Gram eigenvector for one large matrix, batched SVD,
+    # closed form for a row or a column), against numpy's SVD; with a dominant rank-one part too
+    module = importlib.import_module("labrig.synthesis.hinfnorm")
+    rng = np.random.default_rng(sum(shape))
+    G = rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+    for Gk in (G, G + 30.0 * np.einsum("ki,kj->kij", rng.standard_normal(shape[:2]),
+                                        rng.standard_normal((shape[0], shape[2])))):
+        sigma, u, v = module._top_singular(Gk)
+        S = np.linalg.svd(Gk, compute_uv=False)[:, 0]
+        np.testing.assert_allclose(sigma, S, rtol=1e-13)
+        np.testing.assert_allclose(np.einsum("kij,kj->ki", Gk, v), sigma[:, None] * u,
+                                   atol=1e-12 * S.max())
+        np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, rtol=1e-13)
+        np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, rtol=1e-13)
+
+
 def test_sigma_max_derivative_against_finite_differences() -> None:
     # G(t) = G0 + t G1 at a fixed frequency: d sigma / dt = Re(u^H G1 v) where sigma is simple
     rng = np.random.default_rng(4)

@@ -467,8 +467,29 @@ class FrequencyResponse:
 def _top_singular(G: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Top singular value (K,) and unit singular vectors ``u`` (K, p), ``v`` (K, m) with
     ``G v = sigma u`` of each matrix of a stack (K, p, m): a row or a column in closed form (its
-    norm and direction, no LAPACK call), otherwise one batched SVD."""
+    norm and direction, no LAPACK call); a single matrix of 8 x 8 or more from the top
+    eigenvector of its smaller Gram matrix (LAPACK ``zheevr`` for that one eigenpair, half the
+    time of an SVD) with ``sigma = ||G v||``; otherwise one batched SVD."""
     K, p, m = G.shape
+    if K == 1 and min(p, m) >= 8:
+        M = G[0]
+        if p >= m:
+            X = scipy.linalg.eigh(M.conj().T @ M, subset_by_index=[m - 1, m - 1],
+                                  check_finite=False)[1]
+            v = X[:, 0]
+            u = M @ v
+        else:
+            X = scipy.linalg.eigh(M @ M.conj().T, subset_by_index=[p - 1, p - 1],
+                                  check_finite=False)[1]
+            u = X[:, 0]
+            v = M.conj().T @ u
+        sigma = float(np.linalg.norm(u if p >= m else v))
+        if sigma > 0.0:
+            if p >= m:
+                u = u / sigma
+            else:
+                v = v / sigma
+        return np.array([sigma]), u[None], v[None]
     if min(p, m) != 1:
         U, S, Vh = np.linalg.svd(G)
         return S[:, 0], U[:, :, 0], Vh[:, 0, :].conj()
