@@ -461,49 +461,66 @@ def _band_start(est: SubspaceResult, data: IdData, band_hz: tuple[float, float],
         p = _continuous_pole(Am[sl, sl], dt)
         f_hz, zeta = abs(p) / (2 * np.pi), -p.real / max(abs(p), 1e-300)
         if size == 2 and band_hz[0] <= f_hz <= band_hz[1] and zeta < 0.2:
-            kept.append((zeta, sl))
+            kept.append((zeta, f_hz, sl))
             zetas.append(zeta)
         elif size == 1 and f_hz < band_hz[0]:
-            kept.append((-1.0, sl))
+            kept.append((-1.0, f_hz, sl))
     kept.sort(key=lambda item: item[0])
-    a_blocks, c_blocks, used = [], [], 0
-    for _, sl in kept:
+    a_blocks, c_blocks, f_kept, used = [], [], [], 0
+    for _, f_hz, sl in kept:
         size = sl.stop - sl.start
         if used + size <= nx:
             a_blocks.append(Am[sl, sl])
             c_blocks.append(Cm[:, sl])
+            f_kept.append(f_hz if size == 2 else 0.0)
             used += size
     zeta = float(np.median(zetas)) if zetas else 0.01
-    n_pairs, n_real = (nx - used) // 2, (nx - used) % 2
     su, sy = _scales(data.u), _scales(data.y)
     part = data[: min(data.n_samples, _PLACEMENT_SAMPLES)]
     u, y = part.u / su, part.y / sy
-    kept_c = [c / sy[:, None] for c in c_blocks]
     pair_c = np.column_stack([np.ones(ny), np.zeros(ny)]) / sy[:, None]
     grid = band_hz[1] * np.geomspace(1.05, 6.0, 16)
     grid = grid[grid < 0.9 * 0.5 / dt]
-    if n_pairs and not grid.size:
-        n_pairs, n_real = 0, nx - used
-    real = [np.array([[np.exp(-2 * np.pi * 1.25 * band_hz[1] * dt)]])] * n_real
+    real_pole = np.array([[np.exp(-2 * np.pi * 1.25 * band_hz[1] * dt)]])
 
-    def cost(freqs):
-        blocks_a = a_blocks + [_residual_pair(f, zeta, dt) for f in freqs] + real
-        c = np.hstack(kept_c + [pair_c] * len(freqs) + [np.ones((ny, 1)) / sy[:, None]] * n_real)
-        A_try = linalg.block_diag(*blocks_a)
-        B, D, x0 = regress_bdx0(A_try, c, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
-        return float(np.sum((y - simulate(A_try, B, c, D, u, x0)) ** 2))
+    def place(keep: list[int]):
+        """(cost, residual blocks, their C) with the kept blocks ``keep`` and residual modes on
+        the remaining states, their frequencies by coordinate search on the grid (B, D, x0 by
+        linear least squares for each candidate, two sweeps): a residual pair stands for the
+        tails of several modes, and where it should sit is not where a guess puts it."""
+        a_in = [a_blocks[k] for k in keep]
+        c_in = [c_blocks[k] / sy[:, None] for k in keep]
+        free = nx - sum(a.shape[0] for a in a_in)
+        n_pairs, n_real = (free // 2, free % 2) if grid.size else (0, free)
+        c_all = np.hstack(c_in + [pair_c] * n_pairs + [np.ones((ny, 1)) / sy[:, None]] * n_real)
 
-    # residual frequencies by coordinate search on the grid (B, D, x0 by linear least squares for
-    # each candidate): a residual pair stands for the tails of several modes, and where it
-    # should sit is not where a guess puts it; two sweeps
-    freqs = list(grid[np.linspace(0, grid.size - 1, n_pairs + 2)[1:-1].astype(int)]) \
-        if n_pairs else []
-    for _sweep in range(2):
-        for k in range(n_pairs):
-            trials = [freqs[:k] + [f] + freqs[k + 1:] for f in grid]
-            freqs = min(trials, key=cost)
-    a_blocks += [_residual_pair(f, zeta, dt) for f in freqs] + real
-    c_blocks += [pair_c * sy[:, None]] * len(freqs) + [np.ones((ny, 1))] * n_real
+        def cost(freqs):
+            A_try = linalg.block_diag(*a_in, *[_residual_pair(f, zeta, dt) for f in freqs],
+                                      *[real_pole] * n_real)
+            B, D, x0 = regress_bdx0(A_try, c_all, u, y, feedthrough=feedthrough,
+                                    estimate_x0=estimate_x0)
+            return float(np.sum((y - simulate(A_try, B, c_all, D, u, x0)) ** 2))
+
+        freqs = list(grid[np.linspace(0, grid.size - 1, n_pairs + 2)[1:-1].astype(int)]) \
+            if n_pairs else []
+        for _sweep in range(2):
+            for k in range(n_pairs):
+                freqs = min((freqs[:k] + [f] + freqs[k + 1:] for f in grid), key=cost)
+        blocks_r = [_residual_pair(f, zeta, dt) for f in freqs] + [real_pole] * n_real
+        c_r = [pair_c * sy[:, None]] * n_pairs + [np.ones((ny, 1))] * n_real
+        return cost(freqs), blocks_r, c_r
+
+    # a pair in the top tenth of the band may be a subspace artefact of the tail above it (a
+    # lightly damped pair at the band's edge): it is kept only if the start explains the data
+    # better with it than with one more residual mode in its place
+    keep = list(range(len(a_blocks)))
+    best = place(keep)
+    for k in [k for k in keep if f_kept[k] > 0.9 * band_hz[1]]:
+        trial = place([q for q in keep if q != k])
+        if trial[0] < best[0]:
+            best, keep = trial, [q for q in keep if q != k]
+    a_blocks = [a_blocks[k] for k in keep] + best[1]
+    c_blocks = [c_blocks[k] for k in keep] + best[2]
     A_new = linalg.block_diag(*a_blocks)
     C_scaled = np.hstack(c_blocks) / sy[:, None]
     B, D, x0 = regress_bdx0(A_new, C_scaled, data.u / su, data.y / sy,
@@ -617,7 +634,13 @@ def pem(
         K0 = _stable_predictor_gain(
             A, C, _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0]))
         st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0)
-        theta_pe = _pack(st, theta[:st.n_modal], B, C, D, K0, x0)
+        # the predictor must also pass the filter's own checks (radius below 1 - 1e-10, modes
+        # not close to defective); K = 0 always does (A is the output-error optimum's)
+        check = _Problem(u, y, st)
+        for gain in (*(K0 * 0.5**k for k in range(4)), np.zeros_like(K0)):
+            theta_pe = _pack(st, theta[:st.n_modal], B, C, D, gain, x0)
+            if check._evaluate(theta_pe) is not None:
+                break
         oe = (theta, prob, sol)
         theta, prob, sol = _minimise(u, y, st, theta_pe, **options)
         # K is kept only if it lowers Akaike's final prediction error (Ljung 1999, sec. 16.4):
