@@ -129,8 +129,9 @@ def reference_modes(plant, band_hz: tuple[float, float]) -> np.ndarray:
 def front_end_filter(sensor, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """(numerator, denominator) in ``z^-1`` of the sensor's front end, normalised to its pass-band
     gain (readings are divided by it), discretised by the bilinear map: the readings are samples
-    of the continuous front end driven by the held (ZOH) patch response, and the bilinear map
-    matches that high-pass to well below a part in 10^4 through the band, with no added delay.
+    of the continuous front end driven by the continuous patch response, not a held signal, and
+    on the beam the bilinear map matches the continuous high-pass to 3e-5 over 3-600 Hz, where
+    the step-invariant (ZOH) map is off by 3e-4, which the residual tests then see.
 
     Example:
         >>> from labrig.calibration import FrontEnd, Sensor
