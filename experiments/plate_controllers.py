@@ -285,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
             loop = Gz if name == "open_loop" else analysis.closed_loop(Gz, laws[name])
             # the delay states' poles at z = 0 have no finite s = log(z) / dt
             with np.errstate(divide="ignore", invalid="ignore"):
-                pairs = analysis.match_modes(open_modes, analysis.modal_table(loop))
+                pairs = _match_poles(open_modes, analysis.modal_table(loop))
             damping[i] = [b.damping for _, b in pairs]
             freq[i] = [b.frequency_hz for _, b in pairs]
         shift = 100.0 * (freq - freq[0]) / freq[0]
@@ -589,6 +589,26 @@ def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpa
     Cd = np.hstack([C, D])
     return control.ss(Ad, Bd, Cd, np.zeros((C.shape[0], m)), dt, inputs=ACTUATORS,
                       outputs=SENSORS)
+
+
+def _match_poles(reference: list, modified: list) -> list[tuple]:
+    """Pair each open-loop mode with a distinct closed-loop mode by the relative distance of
+    their poles in the s-plane, ``|s_new - s_ref| / |s_ref|`` (the assignment problem, Kuhn
+    1955, "The Hungarian method for the assignment problem"): unlike a match on frequency alone,
+    a heavily damped controller pair next to a plate mode's frequency does not take the plate
+    mode's place."""
+    import scipy.optimize
+
+    def pole(m) -> complex:
+        w = 2 * np.pi * m.frequency_hz
+        return complex(-m.damping * w, w * np.sqrt(max(1.0 - m.damping**2, 0.0)))
+
+    modified = [m for m in modified if np.isfinite(m.frequency_hz) and np.isfinite(m.damping)]
+    s_ref = np.array([pole(m) for m in reference])
+    s_new = np.array([pole(m) for m in modified])
+    cost = np.abs(s_new[None, :] - s_ref[:, None]) / np.abs(s_ref)[:, None]
+    rows, cols = scipy.optimize.linear_sum_assignment(cost)
+    return [(reference[i], modified[j]) for i, j in zip(rows, cols, strict=True)]
 
 
 def _sensitivity_plant(Gz: control.StateSpace, margin: float) -> control.StateSpace:
