@@ -77,7 +77,7 @@ def main(workers: int) -> None:
     open_loop = lft(P, zero, nmeas, ncon)
     structures = pc._structures(dt)
     results: dict = {}
-    with pc.single_threaded_blas():  # as the experiment runs (the anchor too)
+    with pc.one_blas_thread():  # as the experiment runs (the anchor too)
         gamma_ol = pc._norm(open_loop)
         t0 = time.perf_counter()
         for _ in range(ANCHOR_REPEATS):

@@ -85,9 +85,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import contextlib
-import ctypes
 import sys
-import sysconfig
 import tempfile
 import time
 import tomllib
@@ -97,6 +95,7 @@ import control
 import numpy as np
 
 from labrig import analysis
+from labrig.blas import one_blas_thread
 from labrig.calibration import find_calibration, load_calibration
 from labrig.controllers import StateSpaceController
 from labrig.experiment import Experiment, add_run_arguments
@@ -195,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
               "structure": structure, "simulator": sim_note, "quick": args.quick,
               "calibration_source": str(cal.path)}
 
-    with stack, single_threaded_blas(), Experiment(
+    with stack, one_blas_thread(), Experiment(
             "plate-controllers", rig=rig, params=params, out=args.out, live=args.live,
             seeds={"hinfstruct": 20240612}) as run:
         if sim_note:
@@ -548,34 +547,6 @@ def _values_text(res) -> str:
         parts.append(f"{key} = {v[0]:.6g}" if v.size == 1 else
                      f"{key} = [{', '.join(f'{x:.6g}' for x in v)}]")
     return "; ".join(parts)
-
-
-@contextlib.contextmanager
-def single_threaded_blas():
-    """Run the synthesis with one BLAS thread per process. The matrices here are small (tens of
-    states), where OpenBLAS threads cost more than they give, and on a busy machine they make
-    every solve many times slower; the starts run in parallel processes instead. Acts on the
-    OpenBLAS copies numpy, scipy and slycot load (their ``*_set_num_threads*`` entry points)."""
-    site = Path(sysconfig.get_paths()["purelib"])
-    handles = []
-    for folder in ("numpy.libs", "scipy.libs", "slycot.libs"):
-        for lib in sorted((site / folder).glob("*openblas*.so*")):
-            try:
-                dll = ctypes.CDLL(str(lib))
-            except OSError:
-                continue
-            for suffix in ("64_", "_64_", "", "_"):
-                setter = getattr(dll, f"scipy_openblas_set_num_threads{suffix}", None)
-                getter = getattr(dll, f"scipy_openblas_get_num_threads{suffix}", None)
-                if setter is not None and getter is not None:
-                    handles.append((setter, int(getter())))
-                    setter(1)
-                    break
-    try:
-        yield
-    finally:
-        for setter, threads in handles:
-            setter(threads)
 
 
 def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpace:

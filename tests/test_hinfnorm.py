@@ -3,23 +3,20 @@ SVD and finite differences."""
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import importlib
 import math
 import warnings
-from collections.abc import Iterator
-from pathlib import Path
 
 import control
 import numpy as np
 import pytest
 import scipy.linalg
 import scipy.optimize
-import slycot
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import labrig.blas
+from labrig.blas import blas_thread_counts, one_blas_thread
 from labrig.synthesis.hinfnorm import (
     FrequencyResponse,
     freqresp,
@@ -112,36 +109,9 @@ def beam_closed_loop(rng: np.random.Generator) -> control.StateSpace:
     return control.ss(np.asarray(cl.A) / w0, np.asarray(cl.B) / w0, cl.C, cl.D)
 
 
-def _slycot_openblas() -> ctypes.CDLL | None:
-    """The OpenBLAS bundled with slycot's wheel, if it is one (it has its own thread pool)."""
-    libdir = Path(slycot.__file__).resolve().parent.parent / "slycot.libs"
-    for path in sorted(libdir.glob("libscipy_openblas*")):
-        lib = ctypes.CDLL(str(path))
-        if hasattr(lib, "scipy_openblas_set_num_threads"):
-            return lib
-    return None
-
-
-_SLYCOT_OPENBLAS = _slycot_openblas()
-
-
-@contextlib.contextmanager
-def one_blas_thread() -> Iterator[None]:
-    lib = _SLYCOT_OPENBLAS
-    if lib is None:
-        yield
-        return
-    old = lib.scipy_openblas_get_num_threads()
-    lib.scipy_openblas_set_num_threads(1)
-    try:
-        yield
-    finally:
-        lib.scipy_openblas_set_num_threads(old)
-
-
 def ab13dd(sys: control.StateSpace, tol: float) -> tuple[float, float]:
-    """The reference: ``control.linfnorm`` (SLICOT AB13DD), with slycot's OpenBLAS on one thread
-    (its many small threaded BLAS calls run 20x slower on a busy two-core machine)."""
+    """The reference: ``control.linfnorm`` (SLICOT AB13DD), with OpenBLAS (slycot's own copy too)
+    on one thread (its many small threaded BLAS calls run 20x slower on a busy two-core machine)."""
     with one_blas_thread():
         gamma, omega = control.linfnorm(sys, tol)
     return float(gamma), float(omega)
@@ -681,35 +651,35 @@ def test_beam_closed_loop_on_the_schur_route() -> None:
 
 
 def test_openblas_on_one_thread_inside_then_restored(monkeypatch: pytest.MonkeyPatch) -> None:
-    # the real OpenBLAS copies of numpy and scipy: one thread during the norm (tiny threaded
-    # calls stall on a busy machine), the previous count afterwards, also after an exception
+    # the real OpenBLAS copies (labrig.blas): one thread during the norm (tiny threaded calls
+    # stall on a busy machine), the previous count afterwards, also after an exception
     module = importlib.import_module("labrig.synthesis.hinfnorm")
-    controls = module._openblas_thread_controls()
-    if not controls:
+    pools = labrig.blas._pools()
+    if not pools:
         pytest.skip("numpy and scipy do not use OpenBLAS here: no thread count to manage")
-    old = [get() for get, _ in controls]
-    for _, put in controls:
-        put(2)
-    seen: list[list[int]] = []
+    old = blas_thread_counts()
+    for pool in pools:
+        pool.put(2)
+    seen: list[set[int]] = []
     level_test = module.imaginary_axis_frequencies
 
     def recording(*args: object, **kwargs: object) -> np.ndarray:
-        seen.append([get() for get, _ in controls])
+        seen.append(set(blas_thread_counts().values()))
         return level_test(*args, **kwargs)
 
     monkeypatch.setattr(module, "imaginary_axis_frequencies", recording)
     try:
         sys = modal_system(40, 3, 3, np.random.default_rng(3))
         gamma, _ = hinfnorm(sys)
-        assert seen and all(counts == [1] * len(controls) for counts in seen)
-        assert [get() for get, _ in controls] == [2] * len(controls)
+        assert seen and all(counts == {1} for counts in seen)
+        assert set(blas_thread_counts().values()) == {2}
         with pytest.raises(ValueError, match="finite"):
             hinfnorm(control.ss(np.array([[np.nan]]), [[1.0]], [[1.0]], [[0.0]]))
-        assert [get() for get, _ in controls] == [2] * len(controls)
+        assert set(blas_thread_counts().values()) == {2}
         assert rel(gamma, ab13dd(sys, 1e-10)[0]) <= 1e-6
     finally:
-        for (_, put), count in zip(controls, old, strict=True):
-            put(count)
+        for pool in pools:
+            pool.put(old[pool.name])
 
 
 def test_frequency_derivative_against_finite_differences() -> None:

@@ -4,7 +4,6 @@ output, 1 % sensor noise. Identified at order 14 and validated on a second recor
 import control
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.ident import IdData, modal_statespace, multisine, pem, prbs
 from labrig.ident.validation import compare, frequency_check, residual_test

@@ -4,7 +4,6 @@ import control
 import h5py
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 from scipy import signal
 
 from labrig.ident import IdData

@@ -4,7 +4,6 @@ import doctest
 import importlib
 
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 MODULES = ["signals", "data", "subspace", "pem", "modal", "validation", "_filter"]
 

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.commands.run import run_experiment
 from labrig.ident import IdData, modal_table

@@ -6,7 +6,6 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 from test_ident_subspace import innovations_record, innovations_system
 
 from labrig.ident import IdData, d2c, modal_statespace, modal_table, n4sid, pem

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.ident import (
     check_limits,

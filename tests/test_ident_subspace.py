@@ -4,7 +4,6 @@ import control
 import numpy as np
 import pandas as pd
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 from nfoursid.nfoursid import NFourSID
 from scipy import linalg
 

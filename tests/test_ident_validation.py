@@ -3,7 +3,6 @@
 import control
 import numpy as np
 import pytest
-from _one_blas_thread import one_blas_thread  # noqa: F401  (autouse fixture)
 
 from labrig.ident import IdData
 from labrig.ident.validation import (

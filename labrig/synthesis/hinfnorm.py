@@ -43,19 +43,15 @@ Example::
 
 from __future__ import annotations
 
-import ctypes
-import functools
 import math
-import threading
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from pathlib import Path
+from collections.abc import Sequence
 
 import control
 import numpy as np
 import scipy
 import scipy.linalg
 
+from labrig.blas import one_blas_thread
 from labrig.synthesis._hamiltonian import (
     ARNOLDI_MIN_STATES,
     balance,
@@ -85,64 +81,6 @@ _LARGE_STATES = 40
 _KEEP = 0.9
 
 _ztrsm = scipy.linalg.blas.ztrsm
-
-
-@functools.cache
-def _openblas_thread_controls() -> tuple[tuple[Callable[..., int], Callable[..., int]], ...]:
-    """``(get_num_threads, set_num_threads)`` of the OpenBLAS copies bundled with numpy's and
-    scipy's wheels (each has its own thread pool), or of a system OpenBLAS; empty when there is
-    none (another BLAS: nothing to do)."""
-    libs = []
-    for package in (np, scipy):
-        folder = Path(package.__file__).resolve().parent.parent / f"{package.__name__}.libs"
-        libs.extend(sorted(folder.glob("*openblas*.so*")))
-    controls = []
-    for lib in [*libs, None]:
-        try:
-            dll = ctypes.CDLL(str(lib) if lib is not None else None)
-        except OSError:
-            continue
-        for prefix, suffix in (("scipy_", "64_"), ("scipy_", ""), ("", "")):
-            get = getattr(dll, f"{prefix}openblas_get_num_threads{suffix}", None)
-            put = getattr(dll, f"{prefix}openblas_set_num_threads{suffix}", None)
-            if get is not None and put is not None:
-                get.restype, get.argtypes = ctypes.c_int, []
-                put.restype, put.argtypes = None, [ctypes.c_int]
-                controls.append((get, put))
-                break
-    return tuple(controls)
-
-
-_blas_lock = threading.Lock()
-_blas_depth = 0
-_blas_saved: list[tuple[Callable[..., int], int]] = []
-
-
-@contextmanager
-def _one_blas_thread() -> Iterator[None]:
-    """OpenBLAS on one thread inside (re-entrant, safe with several Python threads: the first to
-    enter sets it, the last to leave restores the previous counts). OpenBLAS threads even the tiny
-    calls made here (a 27 x 27 triangular solve, a 120 x 120 gemv), and on a machine where other
-    processes are busy its spinning threads make each of them take milliseconds: a norm at 27
-    states took 0.05-1.5 s instead of 2 ms. The setting is process-wide while active (pthread
-    builds of OpenBLAS have no per-thread count)."""
-    global _blas_depth
-    with _blas_lock:
-        if _blas_depth == 0:
-            _blas_saved[:] = [(put, get()) for get, put in _openblas_thread_controls()]
-            for put, count in _blas_saved:
-                if count != 1:
-                    put(1)
-        _blas_depth += 1
-    try:
-        yield
-    finally:
-        with _blas_lock:
-            _blas_depth -= 1
-            if _blas_depth == 0:
-                for put, count in _blas_saved:
-                    if count != 1:
-                        put(count)
 
 
 def _system_arrays(sys: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -253,7 +191,7 @@ class FrequencyResponse:
     """
 
     def __init__(self, sys: control.StateSpace) -> None:
-        with _one_blas_thread():
+        with one_blas_thread():
             self._setup(*_system_arrays(sys))
 
     @classmethod
@@ -263,7 +201,7 @@ class FrequencyResponse:
         """Build from plain arrays ``A`` (n, n), ``B`` (n, m), ``C`` (p, n), ``D`` (p, m);
         ``dt`` the sampling period in s (0 for continuous time)."""
         self = cls.__new__(cls)
-        with _one_blas_thread():
+        with one_blas_thread():
             self._setup(
                 np.asarray(A, dtype=float), np.asarray(B, dtype=float),
                 np.asarray(C, dtype=float), np.asarray(D, dtype=float), float(dt),
@@ -760,9 +698,9 @@ def hinfnorm(
     system (a pole with ``Re p >= 0``, or ``|z| >= 1``, up to rounding) gives ``(math.inf, w)``
     with ``w`` the frequency of that pole.
 
-    Accuracy and method: see the module docstring (Bruinsma & Steinbuch 1990). While it runs,
-    numpy's and scipy's OpenBLAS use one thread (restored afterwards): threaded BLAS calls of
-    this size only cost time, and on a busy machine a great deal of it.
+    Accuracy and method: see the module docstring (Bruinsma & Steinbuch 1990). It runs inside
+    :func:`labrig.blas.one_blas_thread` (OpenBLAS on one thread, restored afterwards): threaded
+    BLAS calls of this size only cost time, and on a busy machine a great deal of it.
 
     Example::
 
@@ -772,7 +710,7 @@ def hinfnorm(
     """
     if not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
         raise ValueError(f"tol must be a relative tolerance in (0, 1), got {tol!r}")
-    with _one_blas_thread():
+    with one_blas_thread():
         fr = sys if isinstance(sys, FrequencyResponse) else FrequencyResponse(sys)
         return _hinfnorm(fr, tol, omega0)
 
