@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ import scipy.linalg
 
 from labrig import blas
 from labrig.blas import blas_thread_counts, one_blas_thread
+from labrig.commands import run as run_command
 
 
 @pytest.fixture
@@ -101,4 +104,22 @@ def test_two_python_threads(two_threads: dict[str, int]) -> None:
         worker.join(10)
     assert not errors, errors
     assert seen == {"a inside": {1}, "b inside after a left": {1}, "main while b inside": {1}}
+    assert blas_thread_counts() == two_threads
+
+
+def test_labrig_run_runs_the_script_on_one_blas_thread(
+        two_threads: dict[str, int], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the rig's loop thread shares the cores with the script's BLAS calls: one thread inside
+    script = tmp_path / "count_threads.py"
+    script.write_text(
+        '"""Writes the OpenBLAS thread counts it sees."""\n'
+        "import json, sys\n"
+        "from labrig.blas import blas_thread_counts\n"
+        "def main(argv):\n"
+        "    open(argv[0], 'w').write(json.dumps(blas_thread_counts()))\n"
+        "    return 3\n", encoding="utf-8")
+    monkeypatch.setenv(run_command.ENV_EXPERIMENTS, str(tmp_path))
+    seen = tmp_path / "seen.json"
+    assert run_command.run_experiment("count-threads", [str(seen)]) == 3
+    assert set(json.loads(seen.read_text(encoding="utf-8")).values()) == {1}
     assert blas_thread_counts() == two_threads

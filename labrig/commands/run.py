@@ -4,6 +4,17 @@
 (``beam-modes`` runs ``experiments/beam_modes.py``). A script defines
 ``main(argv: list[str] | None = None) -> int``; the arguments after ``NAME`` are passed to it.
 The folder is ``$LABRIG_EXPERIMENTS`` when set, else the repository's ``experiments/``.
+
+The script runs inside :func:`labrig.blas.one_blas_thread` (OpenBLAS on one thread for the whole
+process): the rig's real-time loop thread shares the cores with whatever BLAS does meanwhile
+(identification, synthesis, analysis of the last block), and spinning OpenBLAS worker threads
+take those cores from it and delay its ticks; the small matrices of these scripts gain nothing
+from BLAS threads anyway. Scripts that want parallel work start processes (as
+``plate-controllers`` does for its design starts).
+
+Example::
+
+    $ labrig run beam-modes --help
 """
 
 from __future__ import annotations
@@ -15,6 +26,7 @@ import os
 import sys
 from pathlib import Path
 
+from labrig.blas import one_blas_thread
 from labrig.errors import LabrigError
 
 ENV_EXPERIMENTS = "LABRIG_EXPERIMENTS"
@@ -55,7 +67,13 @@ def listing() -> str:
 
 
 def run_experiment(name: str, argv: list[str]) -> int:
-    """Import ``experiments/<name>.py`` and return ``main(argv)``."""
+    """Import ``experiments/<name>.py`` and return ``main(argv)``, run with OpenBLAS on one
+    thread (see the module docstring).
+
+    Example::
+
+        status = run_experiment("beam-80hz", ["--all", "--out", "runs"])
+    """
     found = available()
     key = name.replace("_", "-")
     if key not in found:
@@ -70,7 +88,8 @@ def run_experiment(name: str, argv: list[str]) -> int:
         main = getattr(module, "main", None)
         if not callable(main):
             raise LabrigError(f"{path}: an experiment script must define main(argv) -> int")
-        return int(main(list(argv)) or 0)
+        with one_blas_thread():
+            return int(main(list(argv)) or 0)
     finally:
         sys.modules.pop(module_name, None)
 
