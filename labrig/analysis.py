@@ -16,7 +16,9 @@ Example::
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -342,34 +344,133 @@ def rms(
     return float(np.sqrt(np.mean(x[i0:i1] ** 2)))
 
 
-def match_modes(reference: list[Mode], modified: list[Mode]) -> list[tuple[Mode, Mode]]:
-    """Pair each reference mode with a distinct mode of ``modified`` (for instance open-loop and
-    closed-loop modes), minimising the total ``|log(f_new / f_ref)|`` over all pairs: an
-    assignment problem solved by the Hungarian method (Kuhn 1955, "The Hungarian method for the
-    assignment problem"; ``scipy.optimize.linear_sum_assignment``). Unlike nearest-frequency
-    matching, two reference modes never claim the same modified mode. ``modified`` needs at least
-    as many modes as ``reference``.
+#: Default ``max_distance`` of :func:`match_modes`: a closed-loop pole farther than half the
+#: open-loop pole's ``|s|`` from it is not taken for that mode. 0.5 is a 50 % frequency change
+#: at equal damping, or damping raised from 1 % to about 50 % at equal natural frequency.
+MAX_MODE_DISTANCE = 0.5
+
+
+class ModeMatch(NamedTuple):
+    """A reference mode and the modified mode paired with it (``None``: no credible partner).
+
+    Unpacks as ``reference, matched``; the properties give the matched mode's frequency (Hz),
+    damping ratio, frequency shift (% of the reference frequency) and the relative s-plane
+    distance of the two poles, each ``nan`` when ``matched`` is ``None``.
 
     Example:
-        >>> ref = [Mode(10.0, 0.01), Mode(11.0, 0.01)]
-        >>> new = [Mode(10.8, 0.05), Mode(10.4, 0.04), Mode(50.0, 0.1)]
-        >>> [(a.frequency_hz, b.frequency_hz) for a, b in match_modes(ref, new)]
-        [(10.0, 10.4), (11.0, 10.8)]
+        >>> m = ModeMatch(Mode(10.0, 0.01), Mode(10.5, 0.05))
+        >>> round(m.shift_percent, 6), m.damping
+        (5.0, 0.05)
+    """
+
+    reference: Mode
+    matched: Mode | None
+
+    @property
+    def frequency_hz(self) -> float:
+        """Natural frequency of the matched mode (Hz), ``nan`` without a partner."""
+        return float("nan") if self.matched is None else float(self.matched.frequency_hz)
+
+    @property
+    def damping(self) -> float:
+        """Damping ratio of the matched mode, ``nan`` without a partner."""
+        return float("nan") if self.matched is None else _mode_damping(self.matched)
+
+    @property
+    def shift_percent(self) -> float:
+        """``100 (f_matched - f_ref) / f_ref``, ``nan`` without a partner."""
+        f_ref = float(self.reference.frequency_hz)
+        return 100.0 * (self.frequency_hz - f_ref) / f_ref
+
+    @property
+    def distance(self) -> float:
+        """``|s_matched - s_ref| / |s_ref|`` of the upper-half-plane poles, ``nan`` without a
+        partner."""
+        if self.matched is None:
+            return float("nan")
+        s_ref = _mode_pole(self.reference)
+        return float(abs(_mode_pole(self.matched) - s_ref) / abs(s_ref))
+
+
+def _mode_damping(mode: object) -> float:
+    # labrig.analysis.Mode has ``damping``, labrig.ident.Mode ``damping_ratio``
+    value = getattr(mode, "damping", None)
+    if value is None:
+        value = getattr(mode, "damping_ratio", None)
+    if value is None or not hasattr(mode, "frequency_hz"):
+        raise TypeError(f"a mode needs frequency_hz and damping (or damping_ratio), got {mode!r}")
+    return float(value)
+
+
+def _mode_pole(mode: object) -> complex:
+    """Upper-half-plane pole ``-zeta w + j w sqrt(1 - zeta^2)``, ``w = 2 pi f``."""
+    zeta = _mode_damping(mode)
+    w = 2.0 * np.pi * float(mode.frequency_hz)  # type: ignore[attr-defined]
+    return complex(-zeta * w, w * np.sqrt(max(1.0 - zeta * zeta, 0.0)))
+
+
+def match_modes(
+    reference: Sequence[Mode],
+    modified: Sequence[Mode],
+    max_distance: float | None = MAX_MODE_DISTANCE,
+) -> list[ModeMatch]:
+    """Pair each reference mode (for instance an open-loop mode) with a distinct mode of
+    ``modified`` (the closed-loop modes) by the distance of their poles in the s-plane.
+
+    The cost of a pair is ``|s_new - s_ref| / |s_ref|``, the distance of the upper-half-plane
+    poles ``s = -zeta w + j w sqrt(1 - zeta^2)`` relative to the reference pole's natural
+    frequency, so that damping counts as much as frequency: a heavily damped controller pair at
+    a plate mode's frequency is far from that mode's lightly damped pole and does not take its
+    place, as it does in a match on frequency alone. The one-to-one assignment minimising the
+    total cost is the linear assignment problem, solved by ``scipy.optimize.linear_sum_assignment``
+    (Crouse 2016, "On implementing 2D rectangular assignment algorithms", a shortest augmenting
+    path variant of the Hungarian method of Kuhn 1955 / Jonker-Volgenant 1987). With
+    ``max_distance``, a pair farther apart than ``max_distance`` is never made and a reference
+    mode may stay unpaired at a cost of ``max_distance``: the assignment minimises the sum of
+    the pairs' distances plus ``max_distance`` per unpaired reference mode (so one mode does not
+    take a distant partner from a mode that is close to it). A reference mode whose closed-loop
+    pole left the table (it became real, overdamped) thus gets ``None`` rather than an unrelated
+    mode. ``max_distance=None`` pairs as many modes as possible; reference modes beyond
+    ``len(modified)`` get ``None``.
+
+    Modified modes with a non-finite frequency or damping (the poles at ``z = 0`` of a delay
+    mapped by ``s = log(z) / dt``) are ignored. Returns one :class:`ModeMatch` per reference
+    mode, in the reference order; it unpacks as ``(reference_mode, matched_mode_or_None)``.
+
+    Example:
+        >>> ref = [Mode(10.0, 0.01), Mode(30.0, 0.01)]
+        >>> new = [Mode(10.4, 0.05), Mode(29.0, 0.9), Mode(31.0, 0.06)]  # 29 Hz: a damped pair
+        >>> [(m.frequency_hz, m.damping) for m in match_modes(ref, new)]
+        [(10.4, 0.05), (31.0, 0.06)]
+        >>> match_modes([Mode(30.0, 0.01)], [Mode(29.0, 0.9)])[0].matched is None
+        True
     """
     from scipy.optimize import linear_sum_assignment
 
-    if len(modified) < len(reference):
-        raise ValueError(f"modified has {len(modified)} modes, fewer than the {len(reference)} "
-                         "reference modes to match")
-    if not reference:
-        return []
-    f_ref = np.array([m.frequency_hz for m in reference])
-    f_new = np.array([m.frequency_hz for m in modified])
-    if np.any(f_ref <= 0) or np.any(f_new <= 0):
-        raise ValueError("mode frequencies must be positive")
-    cost = np.abs(np.log(f_new[None, :] / f_ref[:, None]))
-    rows, cols = linear_sum_assignment(cost)
-    return [(reference[i], modified[j]) for i, j in zip(rows, cols, strict=True)]
+    if max_distance is not None and not (np.isfinite(max_distance) and max_distance > 0):
+        raise ValueError(f"max_distance must be a positive number or None, got {max_distance!r}")
+    reference = list(reference)
+    s_ref = np.array([_mode_pole(m) for m in reference], dtype=complex)
+    if not np.all(np.isfinite(s_ref)) or np.any(s_ref == 0):
+        raise ValueError("reference modes need finite, positive frequencies and finite damping")
+    with np.errstate(invalid="ignore"):
+        candidates = [m for m in modified
+                      if np.isfinite(_mode_damping(m)) and np.isfinite(m.frequency_hz)]
+        s_new = np.array([_mode_pole(m) for m in candidates], dtype=complex)
+    matched: list[Mode | None] = [None] * len(reference)
+    if reference and candidates:
+        cost = np.abs(s_new[None, :] - s_ref[:, None]) / np.abs(s_ref)[:, None]
+        if max_distance is not None:
+            cost[cost > max_distance] = np.inf
+            # one "no partner" column per reference mode, open to that mode only
+            unpaired = np.full((len(reference), len(reference)), np.inf)
+            np.fill_diagonal(unpaired, max_distance)
+            cost = np.hstack([cost, unpaired])
+        rows, cols = linear_sum_assignment(cost)
+        for i, j in zip(rows, cols, strict=True):
+            if j < len(candidates):
+                matched[i] = candidates[j]
+    return [ModeMatch(r, m) for r, m in zip(reference, matched, strict=True)]
 
 
 def closed_loop(

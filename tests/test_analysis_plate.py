@@ -1,5 +1,6 @@
 """Analysis functions added for the plate experiments: rms, match_modes, closed_loop; checked
-against numpy, brute-force assignment and python-control's feedback."""
+against numpy, brute-force assignment, the analytic poles of a two-mode loop and python-control's
+feedback."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ import control
 import numpy as np
 import pytest
 
-from labrig.analysis import Mode, closed_loop, match_modes, modal_table, rms
+from labrig.analysis import (
+    Mode,
+    closed_loop,
+    frequency_shifts,
+    match_modes,
+    modal_table,
+    rms,
+)
 
 
 def test_rms_of_a_sine_and_a_window():
@@ -27,24 +35,173 @@ def test_rms_of_a_sine_and_a_window():
         rms(np.ones((2, 2)))
 
 
-def _cost(ref, assigned):
-    return sum(abs(np.log(b.frequency_hz / a.frequency_hz))
-               for a, b in zip(ref, assigned, strict=True))
+def _pole(m):
+    w = 2 * np.pi * m.frequency_hz
+    return complex(-m.damping * w, w * np.sqrt(1 - m.damping**2))
 
 
-def test_match_modes_is_the_optimal_assignment():
+def _distance(a, b):
+    return abs(_pole(b) - _pole(a)) / abs(_pole(a))
+
+
+def _brute_force(ref, new, max_distance):
+    """Least total cost over every partial one-to-one map (each reference mode to a distinct
+    modified mode within max_distance, or to nothing at a cost of max_distance)."""
+    best = np.inf
+    options = [*range(len(new)), *[None] * len(ref)]
+    for choice in itertools.permutations(options, len(ref)):
+        if any(j is not None and _distance(a, new[j]) > max_distance
+               for a, j in zip(ref, choice, strict=True)):
+            continue
+        best = min(best, sum(max_distance if j is None else _distance(a, new[j])
+                             for a, j in zip(ref, choice, strict=True)))
+    return best
+
+
+def test_match_modes_is_the_optimal_assignment_in_the_s_plane():
     rng = np.random.default_rng(4)
-    for _ in range(20):
-        ref = [Mode(float(f), 0.01) for f in np.sort(rng.uniform(1, 100, 4))]
-        new = [Mode(float(f), 0.02) for f in rng.uniform(1, 100, 5)]
-        pairs = match_modes(ref, new)
-        assert [a for a, _ in pairs] == ref
-        assert len({id(b) for _, b in pairs}) == len(ref)
+    for trial in range(15):
+        ref = [Mode(float(f), 0.01) for f in np.sort(rng.uniform(10, 60, 4))]
+        new = [Mode(float(f), float(z)) for f, z in zip(rng.uniform(10, 60, 5),
+                                                       rng.uniform(0.005, 0.6, 5), strict=True)]
+        max_distance = 0.3 if trial % 2 else 10.0
+        pairs = match_modes(ref, new, max_distance=max_distance)
+        assert [p.reference for p in pairs] == ref
+        got = [p.matched for p in pairs if p.matched is not None]
+        assert len({id(b) for b in got}) == len(got)
+        cost = sum(max_distance if p.matched is None else p.distance for p in pairs)
+        assert cost == pytest.approx(_brute_force(ref, new, max_distance), rel=1e-12)
+        for p in pairs:
+            if p.matched is not None:
+                assert p.distance == pytest.approx(_distance(p.reference, p.matched), rel=1e-12)
+                assert p.distance <= max_distance
 
-        best = min(_cost(ref, p) for p in itertools.permutations(new, len(ref)))
-        assert _cost(ref, [b for _, b in pairs]) == pytest.approx(best, rel=1e-12)
-    with pytest.raises(ValueError, match="fewer than"):
-        match_modes([Mode(1.0, 0.0), Mode(2.0, 0.0)], [Mode(1.0, 0.0)])
+
+def test_a_close_mode_keeps_its_partner_from_a_distant_one():
+    # A (10 Hz) could take x at distance 0.4; B (10.5 Hz) is 0.05 from x and far from all else:
+    # leaving A unpaired (0.5) and pairing B beats pairing A and leaving B (0.4 + 0.5)
+    a, b = Mode(10.0, 0.01), Mode(10.5, 0.01)
+    x = Mode(10.5 * 1.05, 0.01)
+    assert _distance(a, x) < 0.5
+    pairs = match_modes([a, b], [x])
+    assert pairs[0].matched is None and pairs[1].matched == x
+    assert np.isnan(pairs[0].frequency_hz) and np.isnan(pairs[0].shift_percent)
+    assert np.isnan(pairs[0].damping) and np.isnan(pairs[0].distance)
+
+
+def _two_mode_loop(f_hz, zeta, stiffness, velocity, filt=None):
+    """Two uncoupled unit-mass modes, act_i forcing mode i, sensors pos_i and vel_i, closed by
+    u_i = -k_i pos_i - c_i vel_i. With ``filt = (f, zeta)`` the law also has a second-order
+    filter reading pos1 and driving act2: the loop is block-triangular (mode 1 -> filter ->
+    mode 2), so its poles are the filter's and each mode's
+    s^2 + (2 zeta w + c) s + w^2 + k = 0 exactly."""
+    w = 2 * np.pi * np.asarray(f_hz)
+    A = np.zeros((4, 4))
+    B = np.zeros((4, 2))
+    for i in range(2):
+        A[2 * i, 2 * i + 1] = 1.0
+        A[2 * i + 1, 2 * i] = -w[i] ** 2
+        A[2 * i + 1, 2 * i + 1] = -2 * zeta[i] * w[i]
+        B[2 * i + 1, i] = 1.0
+    C = np.eye(4)[[0, 2, 1, 3]]
+    G = control.ss(A, B, C, np.zeros((4, 2)), inputs=["act1", "act2"],
+                   outputs=["pos1", "pos2", "vel1", "vel2"])
+    Dk = -np.array([[stiffness[0], 0, velocity[0], 0], [0, stiffness[1], 0, velocity[1]]])
+    if filt is None:
+        K = control.ss([], [], [], Dk, inputs=G.output_labels, outputs=["act1", "act2"])
+    else:
+        wf = 2 * np.pi * filt[0]
+        Ak = [[0, 1], [-wf**2, -2 * filt[1] * wf]]
+        Bk = [[0, 0, 0, 0], [1e3, 0, 0, 0]]
+        Ck = [[0, 0], [1.0, 0]]
+        K = control.ss(Ak, Bk, Ck, Dk, inputs=G.output_labels, outputs=["act1", "act2"])
+    return G, closed_loop(G, K)
+
+
+def _analytic(f_hz, zeta, k, c):
+    w = 2 * np.pi * f_hz
+    wc = np.sqrt(w**2 + k)
+    return wc / (2 * np.pi), (2 * zeta * w + c) / (2 * wc)
+
+
+def test_known_shifts_of_a_two_mode_system():
+    f, zeta = np.array([10.0, 30.0]), np.array([0.01, 0.01])
+    k = np.array([0.1025 * (2 * np.pi * 10) ** 2, 0.21 * (2 * np.pi * 30) ** 2])
+    c = np.array([0.08 * 2 * np.pi * 10, 0.1 * 2 * np.pi * 30])
+    G, T = _two_mode_loop(f, zeta, k, c)
+    pairs = match_modes(modal_table(G), modal_table(T))
+    for i, p in enumerate(pairs):
+        f_cl, z_cl = _analytic(f[i], zeta[i], k[i], c[i])
+        assert p.reference.frequency_hz == pytest.approx(f[i], rel=1e-12)
+        assert p.frequency_hz == pytest.approx(f_cl, rel=1e-10)
+        assert p.damping == pytest.approx(z_cl, rel=1e-10)
+        assert p.shift_percent == pytest.approx(100 * (f_cl - f[i]) / f[i], rel=1e-9)
+    assert pairs[0].shift_percent == pytest.approx(5.0, rel=1e-9)  # sqrt(1.1025) = 1.05
+    assert pairs[1].shift_percent == pytest.approx(10.0, rel=1e-9)  # sqrt(1.21) = 1.1
+    # unpacks as (reference, matched), as the frequency-only match did
+    (a, b), _ = pairs
+    assert (a, b) == (pairs[0].reference, pairs[0].matched)
+
+
+def test_a_heavily_damped_pair_near_a_mode_does_not_take_its_place():
+    f, zeta = np.array([10.0, 30.0]), np.array([0.01, 0.01])
+    k = np.array([0.1025 * (2 * np.pi * 10) ** 2, 0.21 * (2 * np.pi * 30) ** 2])
+    c = np.array([0.08 * 2 * np.pi * 10, 0.1 * 2 * np.pi * 30])
+    G, T = _two_mode_loop(f, zeta, k, c, filt=(29.0, 0.9))
+    closed = modal_table(T)
+    assert len(closed) == 3
+    # nearest frequency takes the filter's 29 Hz pair, 90 % damped, for the 30 Hz mode
+    assert frequency_shifts(modal_table(G), closed)[1][1] == pytest.approx(29.0, rel=1e-9)
+    pairs = match_modes(modal_table(G), closed)
+    f_cl, z_cl = _analytic(f[1], zeta[1], k[1], c[1])
+    assert pairs[1].frequency_hz == pytest.approx(f_cl, rel=1e-10)  # 33 Hz
+    assert pairs[1].damping == pytest.approx(z_cl, rel=1e-10)
+    assert pairs[0].frequency_hz == pytest.approx(_analytic(f[0], zeta[0], k[0], c[0])[0])
+
+
+def test_an_overdamped_mode_gets_no_partner_beyond_the_threshold():
+    # mode 2 overdamped by the velocity gain (zeta 1.6: two real poles, not in the table), the
+    # filter's 29 Hz pair is the only candidate left for it
+    f, zeta = np.array([10.0, 30.0]), np.array([0.01, 0.01])
+    k = np.array([0.0, 0.0])
+    c = np.array([0.08 * 2 * np.pi * 10, 3.18 * 2 * np.pi * 30])
+    G, T = _two_mode_loop(f, zeta, k, c, filt=(29.0, 0.9))
+    ref, closed = modal_table(G), modal_table(T)
+    assert len(closed) == 2
+    pairs = match_modes(ref, closed)
+    assert pairs[0].damping == pytest.approx(0.05, rel=1e-10)  # 0.01 + 0.08 / 2
+    assert pairs[1].matched is None and np.isnan(pairs[1].damping)
+    # 2 sin((asin 0.9 - asin 0.01) / 2) = 1.05 from the 30 Hz pole: paired without a threshold
+    loose = match_modes(ref, closed, max_distance=None)
+    assert loose[1].frequency_hz == pytest.approx(29.0, rel=1e-9)
+    assert loose[1].distance == pytest.approx(
+        abs(_pole(Mode(29.0, 0.9)) - _pole(ref[1])) / abs(_pole(ref[1])), rel=1e-9)
+    assert match_modes(ref, closed, max_distance=1.1)[1].frequency_hz == pytest.approx(29.0)
+    # fewer modified modes than reference modes: the rest get None
+    assert match_modes(ref, closed[:1], max_distance=None)[1].matched is None
+
+
+def test_match_modes_ignores_delay_poles_and_checks_its_arguments():
+    ref = [Mode(10.0, 0.01)]
+    pairs = match_modes(ref, [Mode(float("inf"), float("nan")), Mode(10.2, 0.02)])
+    assert pairs[0].frequency_hz == 10.2
+    assert match_modes([], [Mode(10.0, 0.01)]) == []
+    assert match_modes(ref, [])[0].matched is None
+    with pytest.raises(ValueError, match="max_distance"):
+        match_modes(ref, ref, max_distance=0.0)
+    with pytest.raises(ValueError, match="reference modes"):
+        match_modes([Mode(0.0, 0.01)], ref)
+    with pytest.raises(TypeError, match="damping"):
+        match_modes(ref, [10.0])
+
+
+def test_match_modes_takes_identified_modes():
+    from labrig.ident import Mode as IdentMode
+
+    w = 2 * np.pi * 10.3
+    ident = IdentMode(10.3, 0.03, complex(-0.03 * w, w * np.sqrt(1 - 0.03**2)))
+    (p,) = match_modes([Mode(10.0, 0.01)], [ident])
+    assert p.matched is ident and p.damping == 0.03
 
 
 def _random_pair(dt):
