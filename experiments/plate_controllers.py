@@ -72,6 +72,10 @@ with the noise floor measured at rest). The simulated rig runs the FEM: a calibr
 ``[plant] source`` is the placeholder is run with ``source = "fem"`` instead (recorded; the
 placeholder is no model of the plate).
 
+Each open-loop mode is paired with a closed-loop pole by ``labrig.analysis.match_modes`` (pole
+distance in the s-plane); a mode with no closed-loop pole within half its ``|s|`` is nan in the
+damping and frequency-shift tables.
+
 Figures in the run folder: ``bode_centre.png`` (|sen13 / disturbance| for all laws),
 ``impulse.png`` (centre response and peak command for the reference pulse), ``damping.png``
 (damping and frequency shift of the first ten modes), ``rig.png`` (measured against predicted
@@ -284,9 +288,9 @@ def main(argv: list[str] | None = None) -> int:
             loop = Gz if name == "open_loop" else analysis.closed_loop(Gz, laws[name])
             # the delay states' poles at z = 0 have no finite s = log(z) / dt
             with np.errstate(divide="ignore", invalid="ignore"):
-                pairs = _match_poles(open_modes, analysis.modal_table(loop))
-            damping[i] = [b.damping for _, b in pairs]
-            freq[i] = [b.frequency_hz for _, b in pairs]
+                pairs = analysis.match_modes(open_modes, analysis.modal_table(loop))
+            damping[i] = [p.damping for p in pairs]  # nan: no closed-loop pole near the mode
+            freq[i] = [p.frequency_hz for p in pairs]
         shift = 100.0 * (freq - freq[0]) / freq[0]
         n_settle = int(round(settle_s * rate))
         pulse = np.zeros((n_settle, len(ACTUATORS)))
@@ -560,26 +564,6 @@ def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpa
     Cd = np.hstack([C, D])
     return control.ss(Ad, Bd, Cd, np.zeros((C.shape[0], m)), dt, inputs=ACTUATORS,
                       outputs=SENSORS)
-
-
-def _match_poles(reference: list, modified: list) -> list[tuple]:
-    """Pair each open-loop mode with a distinct closed-loop mode by the relative distance of
-    their poles in the s-plane, ``|s_new - s_ref| / |s_ref|`` (the assignment problem, Kuhn
-    1955, "The Hungarian method for the assignment problem"): unlike a match on frequency alone,
-    a heavily damped controller pair next to a plate mode's frequency does not take the plate
-    mode's place."""
-    import scipy.optimize
-
-    def pole(m) -> complex:
-        w = 2 * np.pi * m.frequency_hz
-        return complex(-m.damping * w, w * np.sqrt(max(1.0 - m.damping**2, 0.0)))
-
-    modified = [m for m in modified if np.isfinite(m.frequency_hz) and np.isfinite(m.damping)]
-    s_ref = np.array([pole(m) for m in reference])
-    s_new = np.array([pole(m) for m in modified])
-    cost = np.abs(s_new[None, :] - s_ref[:, None]) / np.abs(s_ref)[:, None]
-    rows, cols = scipy.optimize.linear_sum_assignment(cost)
-    return [(reference[i], modified[j]) for i, j in zip(rows, cols, strict=True)]
 
 
 def _sensitivity_plant(Gz: control.StateSpace, margin: float) -> control.StateSpace:
