@@ -304,7 +304,16 @@ def modal_table(sys: control.StateSpace, max_frequency_hz: float | None = None) 
 def frequency_shifts(
     reference: list[Mode], modified: list[Mode]
 ) -> list[tuple[float, float, float]]:
-    """For each reference mode, the nearest mode of ``modified``: (f_ref Hz, f_new Hz, shift %)."""
+    """For each reference mode, the nearest mode of ``modified``: (f_ref Hz, f_new Hz, shift %).
+
+    Nearest in frequency alone, and two reference modes may take the same modified mode: to pair
+    open-loop with closed-loop modes (where a controller adds heavily damped pairs of its own)
+    use :func:`match_modes`.
+
+    Example:
+        >>> frequency_shifts([Mode(10.0, 0.01)], [Mode(10.5, 0.02), Mode(30.0, 0.01)])
+        [(10.0, 10.5, 5.0)]
+    """
     out = []
     new = np.array([m.frequency_hz for m in modified])
     for m in reference:

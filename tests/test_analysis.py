@@ -113,3 +113,10 @@ def test_frequency_shifts_pair_each_mode_with_the_nearest():
     shifts = analysis.frequency_shifts(ref, new)
     assert [s[1] for s in shifts] == [10.2, 31.5]
     assert shifts[0][2] == pytest.approx(2.0)
+
+
+def test_docstring_examples_run_and_print_what_they_say():
+    import doctest
+
+    result = doctest.testmod(analysis, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted >= 8 and result.failed == 0
