@@ -229,6 +229,95 @@ def test_discrete_mode_near_nyquist() -> None:
     assert 0.9 * math.pi / dt < omega <= math.pi / dt
 
 
+def pole_near_nyquist(seed: int, cond: float, n: int = 41, dt: float = 1e-3) -> control.StateSpace:
+    """A discrete 2 x 2 system peaking at z = -1: a real pole at -0.995 and 20 pairs at radii
+    0.9-0.99, in a modal basis of condition number ``cond`` (a non-normal closed loop), so that
+    G(-1) evaluated from the modal factors and from the LU factors of A + I (the bilinear
+    transform's D) differ by ~cond^2 eps."""
+    rng = np.random.default_rng(seed)
+    k = (n - 1) // 2
+    radius, angle = rng.uniform(0.9, 0.99, k), rng.uniform(0.1, 2.5, k)
+    pairs = [r * np.array([[math.cos(t), math.sin(t)], [-math.sin(t), math.cos(t)]])
+             for r, t in zip(radius, angle, strict=True)]
+    modal = scipy.linalg.block_diag([[-0.995]], *pairs)
+    U = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    W = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    V = (U * np.geomspace(1.0, 1.0 / cond, n)) @ W.T
+    return control.ss(V @ modal @ np.linalg.inv(V), rng.standard_normal((n, 2)),
+                      rng.standard_normal((2, n)), 0.1 * rng.standard_normal((2, 2)), dt)
+
+
+def delay_chain(taps: np.ndarray, dt: float = 1e-3) -> control.StateSpace:
+    """FIR filter ``sum_k taps[k] z^-k`` as a chain of ``len(taps) - 1`` delays (poles at 0)."""
+    n = len(taps) - 1
+    return control.ss(np.eye(n, k=-1), np.eye(n, 1), np.asarray(taps[1:], float)[None, :],
+                      [[taps[0]]], dt)
+
+
+def all_pass_chain(poles: np.ndarray, dt: float = 1e-3) -> control.StateSpace:
+    """Product of first-order all-pass sections ``(1 - a z) / (z - a)``: |G| = 1 at every
+    frequency (its peak is everywhere, the Nyquist frequency included)."""
+    A, B, C, D = np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1))
+    for a in poles:  # -a + (1 - a^2) / (z - a) after the sections so far
+        n = A.shape[0]
+        A = np.block([[A, np.zeros((n, 1))], [C, np.array([[a]])]])
+        B = np.vstack((B, D))
+        C = np.hstack((-a * C, np.array([[1.0 - a * a]])))
+        D = -a * D
+    return control.ss(A, B, C, D, dt)
+
+
+def hidden_gain(dt: float = 1e-3) -> control.StateSpace:
+    """A pure 2 x 2 gain behind 40 states: 20 driven by the inputs but unseen, 20 seen but not
+    driven (G(z) = D at every z; the bilinear transform's D is D again)."""
+    rng = np.random.default_rng(8)
+    A = scipy.linalg.block_diag(*(0.95 * np.eye(20) + 0.01 * rng.standard_normal((20, 20))
+                                  for _ in range(2)))
+    B = np.vstack((rng.standard_normal((20, 2)), np.zeros((20, 2))))
+    C = np.hstack((np.zeros((2, 20)), rng.standard_normal((2, 20))))
+    return control.ss(A, B, C, [[2.0, 0.5], [-0.3, 1.0]], dt)
+
+
+NYQUIST_PEAKS = {
+    # the level test at peak (1 + tol) failed here for tol = 1e-10 and 1e-12 before (G(-1) by
+    # the LU factors above the modal value by 9e-10 and 7e-9 relative): "Matrix is not
+    # positive definite"; seed 3's is below it
+    "pole near z = -1, seed 0": (pole_near_nyquist(0, 1e4), None, True),
+    "pole near z = -1, seed 1": (pole_near_nyquist(1, 1e4), None, True),
+    "pole near z = -1, seed 3": (pole_near_nyquist(3, 1e4), None, True),
+    # 40 delays with alternating taps: G(-1) = sum |taps| = 24.6 exactly
+    "alternating delay chain": (
+        delay_chain((-1.0) ** np.arange(41) * np.linspace(1.0, 0.2, 41)), 24.6, True),
+    # flat responses: |G| = 1 (a delay, an all-pass) or sigma_max(D) everywhere
+    "40 delays": (delay_chain(np.eye(41)[-1]), 1.0, False),
+    "all-pass chain": (all_pass_chain(np.linspace(-0.9, 0.9, 40)), 1.0, False),
+    "pure gain behind 40 states": (
+        hidden_gain(), float(np.linalg.norm([[2.0, 0.5], [-0.3, 1.0]], 2)), False),
+}
+
+
+@pytest.mark.parametrize("case", NYQUIST_PEAKS)
+def test_discrete_peak_at_nyquist_matches_ab13dd(case: str) -> None:
+    sys, exact, at_nyquist = NYQUIST_PEAKS[case]
+    ref, _ = ab13dd(sys, 1e-12)
+    if exact is not None:
+        assert rel(ref, exact) <= 1e-9
+    nyquist = math.pi / sys.dt
+    for tol in (1e-8, 1e-10, 1e-12):
+        for omega0 in (None, [10.0, nyquist]):
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                gamma, omega = hinfnorm(sys, tol, omega0)
+            assert rel(gamma, ref) <= 1e-8, (tol, omega0)
+            assert 0.0 <= omega <= nyquist
+            if at_nyquist:
+                assert omega == pytest.approx(nyquist, rel=1e-6)
+            # attained at omega (control's own evaluation of G, within the rounding of G there)
+            value = np.linalg.norm(np.asarray(sys(np.exp(1j * omega * sys.dt))).reshape(
+                sys.noutputs, sys.ninputs), 2)
+            assert rel(gamma, value) <= 1e-8
+
+
 def test_discrete_modal_system_matches_ab13dd() -> None:
     rng = np.random.default_rng(5)
     sys = control.c2d(modal_system(60, 4, 4, rng, w_range=(50.0, 3000.0)), 1e-3)

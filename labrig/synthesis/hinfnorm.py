@@ -44,6 +44,7 @@ Example::
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import control
@@ -79,6 +80,9 @@ _MAX_POLE_CANDIDATES = 8
 _LARGE_STATES = 40
 #: Candidates within this fraction of the best value are refined locally.
 _KEEP = 0.9
+#: The Hamiltonian level is at least this fraction above sigma_max of its D (``gamma^2 I - D^T D``
+#: then has a smallest eigenvalue of 2e-12 gamma^2, far above its rounding errors, ~eps gamma^2).
+_LEVEL_GAP = 1e-12
 
 _ztrsm = scipy.linalg.blas.ztrsm
 
@@ -251,7 +255,10 @@ class FrequencyResponse:
             poles, V = np.linalg.eig(A)
             Vinv = None
             try:
-                self._vlu = scipy.linalg.lu_factor(V, check_finite=False)
+                with warnings.catch_warnings():
+                    # an exactly singular V (a defective A: a chain of delays) gets rcond = 0
+                    warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                    self._vlu = scipy.linalg.lu_factor(V, check_finite=False)
                 rcond = scipy.linalg.lapack.zgecon(
                     self._vlu[0], np.linalg.norm(V, 1), norm="1"
                 )[0]
@@ -779,8 +786,18 @@ def _hinfnorm(
         # as the warm start (the Newton iterations last as long as the slowest candidate); a
         # higher peak elsewhere is found by the dense Hamiltonian test below
         keep = max(_KEEP, float(np.max(cf[-warm:])) / max(float(np.max(cf)), 1e-300))
+    # the level test runs on a continuous realisation (the bilinear transform of a discrete
+    # system): its level must exceed sigma_max of that realisation's D, the value at infinity,
+    # which for a discrete system is G(-1) computed another way (by the LU factors of A + I)
+    if dt:
+        Ah, Bh, Ch, Dh = _bilinear(A, B, C, D)
+        d_floor = float(np.linalg.svd(Dh, compute_uv=False)[0]) if Dh.any() else 0.0
+        w_floor = math.pi
+    else:
+        Ah, Bh, Ch, Dh = A, B, C, D
+        d_floor, w_floor = d_norm, math.inf
     best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg, keep)
-    if keep > _KEEP and not dt and d_norm >= best_f * (1.0 - 1e-6):
+    if keep > _KEEP and d_floor >= best_f * (1.0 - 1e-6):
         # the level test is ill conditioned next to sigma_max(D): refine every candidate
         best_w, best_f = _refine_best(peak, cw[sel], ch[sel], cf, cg)
     if best_f == 0.0 and d_norm == 0.0:
@@ -794,22 +811,21 @@ def _hinfnorm(
         if fg.max() == 0.0:
             return 0.0, 0.0
         best_w, best_f = _refine_best(peak, grid, np.gradient(grid), fg, None)
-    if not dt and d_norm > best_f:
-        best_w, best_f = math.inf, d_norm
+    if d_floor > best_f:
+        # the supremum at infinity (continuous), or the Nyquist value as the bilinear transform
+        # gives it, above the directly evaluated one by rounding (a few 1e-9 relative for an
+        # ill-conditioned modal basis): the lower bound, so that the level is above it
+        best_w, best_f = w_floor, d_floor
 
     # --- certification: Hamiltonian level test, Bruinsma-Steinbuch iteration when it fails
-    if dt:
-        Ah, Bh, Ch, Dh = _bilinear(A, B, C, D)
-    else:
-        Ah, Bh, Ch, Dh = A, B, C, D
     if Ah.shape[0] >= ARNOLDI_MIN_STATES:
         Ah, Bh, Ch = _balance_real_modal(Ah, Bh, Ch) if fr.real_modal and not dt else balance(
             Ah, Bh, Ch
         )
     for _ in range(100):
-        # the Hamiltonian needs level > sigma_max of its D: continuous D, or G(-1) of the bilinear
-        # transform, a candidate (the Nyquist frequency) of discrete systems
-        level = (best_f if dt else max(best_f, d_norm)) * (1.0 + tol)
+        # the Hamiltonian needs level > sigma_max of its D (best_f >= d_floor), with a margin
+        # that its factorisation of level^2 I - D^T D resolves even when tol is tiny
+        level = max(best_f * (1.0 + tol), d_floor * (1.0 + _LEVEL_GAP))
         if level <= 0.0:
             break
         nu = imaginary_axis_frequencies(Ah, Bh, Ch, Dh, level, min_pole)
