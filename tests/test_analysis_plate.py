@@ -181,6 +181,30 @@ def test_an_overdamped_mode_gets_no_partner_beyond_the_threshold():
     assert match_modes(ref, closed[:1], max_distance=None)[1].matched is None
 
 
+def test_sampled_loop_with_a_delay_state_gives_the_same_pairs():
+    # z = exp(s dt) of the zero-order-hold sampled loop, plus a one-sample delay (a pole at
+    # z = 0, which has no finite s = log(z) / dt)
+    f, zeta = np.array([10.0, 30.0]), np.array([0.01, 0.01])
+    k = np.array([0.1025 * (2 * np.pi * 10) ** 2, 0.21 * (2 * np.pi * 30) ** 2])
+    c = np.array([0.08 * 2 * np.pi * 10, 0.1 * 2 * np.pi * 30])
+    G, T = _two_mode_loop(f, zeta, k, c, filt=(29.0, 0.9))
+    Tz = control.c2d(T, 1e-3, "zoh")
+    n = Tz.nstates
+    A = np.zeros((n + 1, n + 1))
+    A[:n, :n] = Tz.A
+    A[n, 0] = 1.0
+    delayed = control.ss(A, np.vstack([Tz.B, np.zeros((1, Tz.ninputs))]),
+                         np.hstack([Tz.C, np.zeros((Tz.noutputs, 1))]), Tz.D, 1e-3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        closed = modal_table(delayed)
+    assert delayed.nstates == 7 and len(closed) == 3  # two modes and the filter's pair
+    pairs = match_modes(modal_table(G), closed)
+    for i, p in enumerate(pairs):
+        f_cl, z_cl = _analytic(f[i], zeta[i], k[i], c[i])
+        assert p.frequency_hz == pytest.approx(f_cl, rel=1e-9)
+        assert p.damping == pytest.approx(z_cl, rel=1e-8)
+
+
 def test_match_modes_ignores_delay_poles_and_checks_its_arguments():
     ref = [Mode(10.0, 0.01)]
     pairs = match_modes(ref, [Mode(float("inf"), float("nan")), Mode(10.2, 0.02)])
