@@ -197,7 +197,8 @@ def test_sampled_loop_with_a_delay_state_gives_the_same_pairs():
                          np.hstack([Tz.C, np.zeros((Tz.noutputs, 1))]), Tz.D, 1e-3)
     with np.errstate(divide="ignore", invalid="ignore"):
         closed = modal_table(delayed)
-    assert delayed.nstates == 7 and len(closed) == 3  # two modes and the filter's pair
+    # two modes, the filter's pair and the delay's pole, seen as a mode of infinite frequency
+    assert len(closed) == 4 and np.isinf(closed[-1].frequency_hz)
     pairs = match_modes(modal_table(G), closed)
     for i, p in enumerate(pairs):
         f_cl, z_cl = _analytic(f[i], zeta[i], k[i], c[i])
