@@ -32,21 +32,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
 from labrig.synthesis.hinfnorm import hinfnorm  # noqa: E402
-
-
-def modal_system(n_states: int, n_io: int, rng: np.random.Generator) -> control.StateSpace:
-    """Real modal form: blocks [[0, 1], [-w^2, -2 z w]], velocity inputs, strain-like outputs."""
-    k = n_states // 2
-    wn = np.sort(rng.uniform(50.0, 5000.0, k))
-    z = rng.uniform(0.001, 0.02, k)
-    A = np.zeros((2 * k, 2 * k))
-    for i in range(k):
-        A[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = [[0.0, 1.0], [-wn[i] ** 2, -2 * z[i] * wn[i]]]
-    B = np.zeros((2 * k, n_io))
-    B[1::2] = rng.standard_normal((k, n_io))
-    C = np.zeros((n_io, 2 * k))
-    C[:, 0::2] = rng.standard_normal((n_io, k)) * wn[None, :] ** 2 / wn.mean()
-    return control.ss(A, B, C, np.zeros((n_io, n_io)))
+from labrig.synthesis.testsystems import beam_closed_loop, modal_system  # noqa: E402
 
 
 def random_system(n: int, p: int, m: int, rng: np.random.Generator) -> control.StateSpace:
@@ -63,40 +49,6 @@ def random_system(n: int, p: int, m: int, rng: np.random.Generator) -> control.S
     A = T @ scipy.linalg.block_diag(*blocks) @ np.linalg.inv(T)
     return control.ss(A, rng.standard_normal((n, m)), rng.standard_normal((p, n)),
                       rng.standard_normal((p, m)))
-
-
-def beam_closed_loop(rng: np.random.Generator) -> control.StateSpace:
-    """The beam design's kind of closed loop (27 states, 2 x 2; the regression case of a Schur
-    route that took 0.2 s per norm): a 7-mode plant in a random basis, a 2nd-order Pade delay,
-    band-pass weights at 80 Hz, a control weight with a double pole at 1.5 kHz (nearly defective
-    A), a 5th-order resonant controller, time axis scaled by ``w0 = 2 pi 80``."""
-    w0 = 2.0 * math.pi * 80.0
-    wn = 2.0 * math.pi * np.array([18.0, 52.0, 126.0, 250.0, 420.0, 630.0, 900.0])
-    zeta = rng.uniform(0.005, 0.02, wn.size)
-    A = scipy.linalg.block_diag(*[np.array([[0.0, 1.0], [-w * w, -2.0 * z * w]])
-                                  for w, z in zip(wn, zeta, strict=True)])
-    B = np.zeros((2 * wn.size, 2))
-    B[1::2] = rng.standard_normal((wn.size, 2)) * wn[:, None]
-    C = np.zeros((1, 2 * wn.size))
-    C[0, 0::2] = rng.standard_normal(wn.size) * wn
-    T = np.eye(A.shape[0]) + 0.3 * rng.standard_normal(A.shape) / math.sqrt(A.shape[0])
-    Ti = np.linalg.inv(T)
-    G = control.ss(Ti @ A @ T, Ti @ B, C @ T, np.zeros((1, 2)), inputs=["u1", "d2"],
-                   outputs=["y"])
-    s = control.tf("s")
-    delay = control.ss(control.tf(*control.pade(1.5 / 5000.0, 2)), inputs=["u"], outputs=["u1"])
-    Wd = control.ss(40.0 * 0.02 * w0 * s / (s**2 + 0.02 * w0 * s + w0**2), inputs=["d"],
-                    outputs=["d2"])
-    Wp = control.ss(0.5 * (s**2 + 0.2 * w0 * s + w0**2) / (s**2 + 0.005 * w0 * s + w0**2),
-                    inputs=["e"], outputs=["z1"])
-    wa, wb, wr = 2.0 * math.pi * 150.0, 2.0 * math.pi * 1500.0, 2.0 * math.pi * 400.0
-    Wu = control.ss(((s / wa + 1) / (s / wb + 1)) ** 2 / 50.0, inputs=["u"], outputs=["z2"])
-    K = control.ss(-0.002 * w0 * s / (s**2 + 0.04 * w0 * s + w0**2) / (s / wr + 1) ** 3,
-                   inputs=["e"], outputs=["u"])
-    err = control.summing_junction(inputs=["y", "-r"], output="e")
-    cl = control.interconnect([G, delay, Wd, Wp, Wu, K, err], inplist=["d", "r"],
-                              outlist=["z1", "z2"])
-    return control.ss(np.asarray(cl.A) / w0, np.asarray(cl.B) / w0, cl.C, cl.D)
 
 
 def tustin_equivalent(sys: control.StateSpace) -> control.StateSpace:
@@ -128,9 +80,10 @@ def main() -> None:
     rng = np.random.default_rng(2026)
     cases = []
     for n in (50, 100, 200, 400):
-        cases.append((f"modal n={n} 25x25", modal_system(n, 25, rng)))
+        cases.append((f"modal n={n} 25x25", modal_system(n, 25, 25, rng)))
     for n in (100, 200):
-        cases.append((f"modal n={n} 25x25 dt=1e-4", control.c2d(modal_system(n, 25, rng), 1e-4)))
+        discrete = control.c2d(modal_system(n, 25, 25, rng), 1e-4)
+        cases.append((f"modal n={n} 25x25 dt=1e-4", discrete))
     for n, p, m in ((4, 2, 2), (10, 2, 2), (10, 4, 3), (30, 3, 3)):
         cases.append((f"random n={n} {p}x{m}", random_system(n, p, m, rng)))
     cases.append(("beam closed loop n=27 2x2", beam_closed_loop(rng)))

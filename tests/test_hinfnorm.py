@@ -25,27 +25,7 @@ from labrig.synthesis.hinfnorm import (
     sigma_max_derivative,
     sigma_max_gradient,
 )
-
-
-def modal_system(
-    n_states: int, n_in: int, n_out: int, rng: np.random.Generator,
-    zeta: tuple[float, float] = (0.001, 0.02), w_range: tuple[float, float] = (50.0, 5000.0),
-    with_d: bool = False,
-) -> control.StateSpace:
-    """A lightly damped structure in real modal form: blocks [[0, 1], [-w^2, -2 z w]], piezo-like
-    inputs on the modal velocities and strain-like outputs (peaks of comparable heights)."""
-    k = n_states // 2
-    wn = np.sort(rng.uniform(*w_range, k))
-    z = rng.uniform(*zeta, k)
-    A = np.zeros((2 * k, 2 * k))
-    for i in range(k):
-        A[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = [[0.0, 1.0], [-wn[i] ** 2, -2 * z[i] * wn[i]]]
-    B = np.zeros((2 * k, n_in))
-    B[1::2] = rng.standard_normal((k, n_in))
-    C = np.zeros((n_out, 2 * k))
-    C[:, 0::2] = rng.standard_normal((n_out, k)) * wn[None, :] ** 2 / wn.mean()
-    D = 0.1 * rng.standard_normal((n_out, n_in)) if with_d else np.zeros((n_out, n_in))
-    return control.ss(A, B, C, D)
+from labrig.synthesis.testsystems import beam_closed_loop, modal_system
 
 
 def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bool,
@@ -72,41 +52,6 @@ def random_stable(rng: np.random.Generator, n: int, p: int, m: int, discrete: bo
     if discrete:
         sys = control.c2d(sys, float(rng.uniform(0.01, 0.5)))
     return sys
-
-
-def beam_closed_loop(rng: np.random.Generator) -> control.StateSpace:
-    """A 27-state closed loop like the beam design's: a 7-mode plant (act1, act2 -> sensor) in a
-    random basis, a 2nd-order Pade delay on act1, band-pass disturbance and performance weights
-    at 80 Hz, a control weight with a double pole at 1.5 kHz (nearly defective: the Schur route)
-    and a 5th-order resonant controller; inputs [d, r], outputs [Wp e, Wu u]; time axis scaled
-    by ``w0 = 2 pi 80`` (``s' = s / w0``)."""
-    w0 = 2.0 * math.pi * 80.0
-    wn = 2.0 * math.pi * np.array([18.0, 52.0, 126.0, 250.0, 420.0, 630.0, 900.0])
-    zeta = rng.uniform(0.005, 0.02, wn.size)
-    A = scipy.linalg.block_diag(*[np.array([[0.0, 1.0], [-w * w, -2.0 * z * w]])
-                                  for w, z in zip(wn, zeta, strict=True)])
-    B = np.zeros((2 * wn.size, 2))
-    B[1::2] = rng.standard_normal((wn.size, 2)) * wn[:, None]
-    C = np.zeros((1, 2 * wn.size))
-    C[0, 0::2] = rng.standard_normal(wn.size) * wn
-    T = np.eye(A.shape[0]) + 0.3 * rng.standard_normal(A.shape) / math.sqrt(A.shape[0])
-    Ti = np.linalg.inv(T)
-    G = control.ss(Ti @ A @ T, Ti @ B, C @ T, np.zeros((1, 2)), inputs=["u1", "d2"],
-                   outputs=["y"])
-    s = control.tf("s")
-    delay = control.ss(control.tf(*control.pade(1.5 / 5000.0, 2)), inputs=["u"], outputs=["u1"])
-    Wd = control.ss(40.0 * 0.02 * w0 * s / (s**2 + 0.02 * w0 * s + w0**2), inputs=["d"],
-                    outputs=["d2"])
-    Wp = control.ss(0.5 * (s**2 + 0.2 * w0 * s + w0**2) / (s**2 + 0.005 * w0 * s + w0**2),
-                    inputs=["e"], outputs=["z1"])
-    wa, wb, wr = 2.0 * math.pi * 150.0, 2.0 * math.pi * 1500.0, 2.0 * math.pi * 400.0
-    Wu = control.ss(((s / wa + 1) / (s / wb + 1)) ** 2 / 50.0, inputs=["u"], outputs=["z2"])
-    K = control.ss(-0.002 * w0 * s / (s**2 + 0.04 * w0 * s + w0**2) / (s / wr + 1) ** 3,
-                   inputs=["e"], outputs=["u"])
-    err = control.summing_junction(inputs=["y", "-r"], output="e")
-    cl = control.interconnect([G, delay, Wd, Wp, Wu, K, err], inplist=["d", "r"],
-                              outlist=["z1", "z2"])
-    return control.ss(np.asarray(cl.A) / w0, np.asarray(cl.B) / w0, cl.C, cl.D)
 
 
 def ab13dd(sys: control.StateSpace, tol: float) -> tuple[float, float]:
@@ -152,7 +97,7 @@ def test_lightly_damped_modal_systems_match_ab13dd(n_states: int, n_io: int) -> 
 @pytest.mark.slow
 def test_modal_system_400_states_matches_ab13dd() -> None:
     rng = np.random.default_rng(400)
-    sys = modal_system(400, 25, 25, rng, zeta=(0.001, 0.02))
+    sys = modal_system(400, 25, 25, rng, damping_ratio=(0.001, 0.02))
     ref, _ = ab13dd(sys, 1e-10)
     gamma, _ = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
@@ -320,7 +265,7 @@ def test_discrete_peak_at_nyquist_matches_ab13dd(case: str) -> None:
 
 def test_discrete_modal_system_matches_ab13dd() -> None:
     rng = np.random.default_rng(5)
-    sys = control.c2d(modal_system(60, 4, 4, rng, w_range=(50.0, 3000.0)), 1e-3)
+    sys = control.c2d(modal_system(60, 4, 4, rng, frequency_rad_s=(50.0, 3000.0)), 1e-3)
     ref, wref = ab13dd(sys, 1e-11)
     gamma, omega = hinfnorm(sys)
     assert rel(gamma, ref) <= 1e-6
@@ -486,7 +431,7 @@ def test_squared_eigenvalues_against_dense_eigenvalues(kind: str) -> None:
     elif kind == "modal_d":
         # on this one, skipping the second Gram-Schmidt pass when the first cancels less than
         # 3/4 of the vector (a selective reorthogonalisation) left errors of 1e-2 ||H||^2
-        sys = modal_system(120, 5, 3, rng, zeta=(0.001, 0.05), with_d=True)
+        sys = modal_system(120, 5, 3, rng, damping_ratio=(0.001, 0.05), with_d=True)
     elif kind == "random_d":
         sys = random_stable(rng, 60, 4, 3, False, True)
     else:
@@ -841,10 +786,31 @@ def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
     assert predicted == pytest.approx(fd, rel=1e-4, abs=1e-8)
 
 
+def test_modal_test_system_has_the_documented_modes() -> None:
+    rng = np.random.default_rng(4)
+    sys = modal_system(30, 2, 3, rng, damping_ratio=(0.002, 0.01), frequency_rad_s=(100.0, 900.0),
+                       with_d=True)
+    poles = sys.poles()
+    wn, zeta = np.abs(poles), -poles.real / np.abs(poles)
+    assert poles.size == 30 and np.all((100.0 <= wn) & (wn <= 900.0))
+    assert np.all((0.002 - 1e-12 <= zeta) & (zeta <= 0.01 + 1e-12))
+    assert (sys.ninputs, sys.noutputs) == (2, 3) and np.any(np.asarray(sys.D) != 0.0)
+    # each mode's resonance: |G(j w_i)| ~ |c_i b_i| / (2 zeta_i w_i), all within a few decades
+    peaks = [float(np.linalg.norm(freqresp(sys, [w])[0], 2)) for w in np.unique(wn.round(6))]
+    assert max(peaks) / min(peaks) < 1e4
+    for bad, match in ((dict(n_states=1), "n_states"), (dict(n_inputs=0), "n_inputs"),
+                       (dict(damping_ratio=(0.02, 0.01)), "damping_ratio"),
+                       (dict(frequency_rad_s=(0.0, 10.0)), "frequency_rad_s")):
+        args = dict(n_states=4, n_inputs=1, n_outputs=1, rng=rng) | bad
+        with pytest.raises(ValueError, match=match):
+            modal_system(**args)
+
+
 def test_docstring_examples() -> None:
     import doctest
 
-    for name in ("labrig.synthesis.hinfnorm", "labrig.synthesis._hamiltonian"):
+    for name in ("labrig.synthesis.hinfnorm", "labrig.synthesis._hamiltonian",
+                 "labrig.synthesis.testsystems"):
         mod = importlib.import_module(name)
         result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0

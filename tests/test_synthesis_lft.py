@@ -22,7 +22,7 @@ from labrig.synthesis import (
     split_plant,
 )
 from labrig.synthesis.lft import bilinear_continuous
-from labrig.synthesis.optimizer import Objective, _hinfnorm
+from labrig.synthesis.optimizer import Objective
 from labrig.synthesis.structures import Sampled
 
 
@@ -311,11 +311,11 @@ def test_bilinear_continuous_inverts_tustin_and_keeps_closed_loop_norms():
 
 
 def test_discrete_norm_with_a_peak_at_nyquist():
-    """The optimizer's norm of a discrete system peaking at z = -1 (|G(-1)| = 1/0.5 + 0.3), with
-    and without its warm start, and through the continuous equivalent it falls back on."""
+    """The norm of a discrete system peaking at z = -1 (|G(-1)| = 1/0.5 + 0.3), with and without
+    a warm start elsewhere, and of its continuous equivalent."""
     G = control.ss([[-0.5]], [[1.0]], [[1.0]], [[-0.3]], 0.01)
-    for hint in (None, [10.0, np.pi / 0.01]):
-        gamma, omega = _hinfnorm(G, 1e-10, hint)
+    for hint in (None, 10.0, [10.0, np.pi / 0.01]):
+        gamma, omega = hinfnorm(G, 1e-10, hint)
         assert gamma == pytest.approx(2.3, rel=1e-9)
         assert omega == pytest.approx(np.pi / 0.01)
     assert hinfnorm(bilinear_continuous(G))[0] == pytest.approx(2.3, rel=1e-9)

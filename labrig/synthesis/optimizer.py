@@ -61,7 +61,6 @@ from labrig.synthesis.lft import (
     ClosedLoop,
     Interconnection,
     PlantParts,
-    bilinear_continuous,
     controller_gain,
     controller_gain_derivatives,
     split_plant,
@@ -218,28 +217,6 @@ def min_norm_element(G: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.
 # Objectives
 
 
-def _hinfnorm(
-    sys: FrequencyResponse | control.StateSpace, tol: float, omega0: Any = None
-) -> tuple[float, float]:
-    """:func:`hinfnorm`, robust to a discrete peak at the Nyquist frequency. There the discrete
-    level test runs on the bilinear transform, whose D (the value at ``z = -1``) can exceed the
-    directly evaluated peak by rounding (a few 1e-9 relative), so that the level ``peak (1 +
-    tol)`` is not above it and the test's Cholesky factorisation fails; the norm is then that of
-    the continuous bilinear equivalent (:func:`bilinear_continuous`, the same norm), whose level
-    test starts above its D, and its peak frequency is mapped back to the unit circle."""
-    with np.errstate(divide="ignore"):  # log|z| of poles at z = 0 (pure delays)
-        try:
-            gamma, omega = hinfnorm(sys, tol=tol, omega0=omega0)
-        except np.linalg.LinAlgError:
-            if isinstance(sys, FrequencyResponse):
-                sys = control.ss(sys.A, sys.B, sys.C, sys.D, sys.dt)
-            dt = float(sys.dt)
-            gamma, omega_c = hinfnorm(bilinear_continuous(sys), tol=tol)
-            omega = 2.0 / dt * np.arctan(omega_c * dt / 2.0) if np.isfinite(omega_c) else (
-                np.pi / dt)
-    return float(gamma), float(omega)
-
-
 class Objective:
     """The closed-loop functions of the controller parameters that the optimizer minimises.
 
@@ -326,12 +303,8 @@ class Objective:
         return bool(np.any(np.abs(lam) >= 1.0 if self.discrete else lam.real >= 0.0))
 
     def _norm(self, fr: FrequencyResponse) -> tuple[float, float]:
-        hint = self.omega_hint
-        if self.discrete and hint is not None:
-            # a warm-started discrete norm also starts from the Nyquist frequency: its value
-            # (the bilinear transform's D) is the floor of the Hamiltonian level test
-            hint = [hint, np.pi / self.parts.dt]
-        return _hinfnorm(fr, self.options.norm_tol, hint)
+        gamma, omega = hinfnorm(fr, tol=self.options.norm_tol, omega0=self.omega_hint)
+        return float(gamma), float(omega)
 
     def _peak_gradients(
         self, cl: ClosedLoop, theta: np.ndarray, omega: float, level: float
@@ -404,10 +377,7 @@ class Objective:
         fr = FrequencyResponse.from_arrays(cl.Acl, cl.Bcl, cl.Ccl, cl.Dcl, self.parts.dt)
         if self._unstable(fr):
             return np.inf, np.zeros(theta.size)
-        hint = self.constraint_hint
-        if self.discrete and hint is not None:
-            hint = [hint, np.pi / self.parts.dt]
-        level, omega = _hinfnorm(fr, self.options.norm_tol, hint)
+        level, omega = hinfnorm(fr, tol=self.options.norm_tol, omega0=self.constraint_hint)
         if np.isfinite(omega) and omega > 0:
             self.constraint_hint = omega
         self.constraint_omega = omega
@@ -842,11 +812,11 @@ def hinfstruct(
     A, B, C, D = controller.matrices(best.params)
     K = control.ss(A, B, C, D, parts.dt, inputs=y_labels, outputs=u_labels, name="K")
     cl = Interconnection(parts, controller.n_states).close(controller_gain(A, B, C, D))
-    gamma, omega = _hinfnorm(cl.statespace(), 1e-8)
+    gamma, omega = hinfnorm(cl.statespace())
     constraint_norm = float("nan")
     if cparts is not None:
         closed = Interconnection(cparts, controller.n_states).close(controller_gain(A, B, C, D))
-        constraint_norm = _hinfnorm(closed.statespace(), 1e-8)[0]
+        constraint_norm = hinfnorm(closed.statespace())[0]
     return HinfstructResult(
         controller=K,
         params=best.params,
