@@ -20,7 +20,10 @@ its L-infinity norm"), organised for lightly damped systems:
 
 Discrete systems are tested on their bilinear transform ``z = (1 + s) / (1 - s)``, which preserves
 the H-infinity norm and maps ``s = j v`` to ``theta = 2 arctan(v)``; their values are evaluated on
-the unit circle directly.
+the unit circle directly. The transform's D is ``G(-1)``, the value at the Nyquist frequency, as
+its LU route computes it: a lower bound like ``sigma_max(D)`` of a continuous system, so that the
+level is above it even when the direct evaluation at ``z = -1`` comes out lower by rounding (an
+ill-conditioned modal basis: 1e-9 relative at a condition number of 1e4).
 
 Frequency convention (the same as :func:`control.linfnorm`): ``omega`` in rad/s; for a discrete
 system with sampling period ``dt`` the point on the unit circle is ``z = exp(j omega dt)``, so
