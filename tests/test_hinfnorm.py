@@ -786,6 +786,25 @@ def test_gradient_of_the_norm_with_respect_to_a_parameter(dt: float) -> None:
     assert predicted == pytest.approx(fd, rel=1e-4, abs=1e-8)
 
 
+@pytest.mark.parametrize("n_states", [4, 40])
+def test_level_test_below_sigma_max_of_d_is_a_clear_error(n_states: int) -> None:
+    # dense (n < 32) and low-rank Hamiltonians need gamma > sigma_max(D) = 2 here
+    from labrig.synthesis._hamiltonian import imaginary_axis_frequencies
+
+    A = -np.diag(np.arange(1.0, n_states + 1.0))
+    B, C, D = np.ones((n_states, 2)), np.ones((2, n_states)), np.diag([2.0, 0.5])
+    for gamma in (2.0, 1.0):
+        with pytest.raises(ValueError, match=r"gamma must exceed sigma_max\(D\) = 2"):
+            imaginary_axis_frequencies(A, B, C, D, gamma, 1.0)
+    # just above it: sigma_max(G(j w)) falls from sigma_max(G(0)) > 4 towards 2, and crosses
+    # the level at a returned frequency
+    level = 2.0 * (1.0 + 1e-6)
+    nu = imaginary_axis_frequencies(A, B, C, D, level, 1.0)
+    sigma = [np.linalg.norm(C @ np.linalg.solve(1j * w * np.eye(n_states) - A, B) + D, 2)
+             for w in nu]
+    assert nu.size and min(abs(sv / level - 1.0) for sv in sigma) <= 1e-6
+
+
 def test_modal_test_system_has_the_documented_modes() -> None:
     rng = np.random.default_rng(4)
     sys = modal_system(30, 2, 3, rng, damping_ratio=(0.002, 0.01), frequency_rad_s=(100.0, 900.0),

@@ -159,11 +159,22 @@ def is_tridiagonal(A: np.ndarray) -> bool:
     return np.count_nonzero(A) == inside
 
 
+def _level_cholesky(D: np.ndarray, gamma: float) -> np.ndarray:
+    """Lower Cholesky factor of ``gamma^2 I - D^T D`` (m, m); ``ValueError`` when ``gamma`` is not
+    above ``sigma_max(D)`` (the Hamiltonian of the level test needs it)."""
+    try:
+        return np.linalg.cholesky(gamma * gamma * np.eye(D.shape[1]) - D.T @ D)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            f"gamma must exceed sigma_max(D) = {np.linalg.norm(D, 2):.17g} (gamma^2 I - D^T D "
+            f"positive definite), got gamma = {gamma:.17g}") from None
+
+
 class Hamiltonian:
     """The Hamiltonian of ``(A, B, C, D)`` at a level ``gamma``, in low-rank form.
 
     ``(A, B, C, D)`` (shapes (n, n), (n, m), (p, n), (p, m)) is a stable continuous realisation,
-    preferably balanced (:func:`balance`); ``gamma > sigma_max(D)``.
+    preferably balanced (:func:`balance`); ``gamma > sigma_max(D)`` (else ``ValueError``).
 
     Example::
 
@@ -182,7 +193,7 @@ class Hamiltonian:
         has_d = bool(D.any())
         if has_d:
             p = C.shape[0]
-            Rc = np.linalg.cholesky(gamma * gamma * np.eye(m) - D.T @ D)
+            Rc = _level_cholesky(D, gamma)
             Rinv_DtC = scipy.linalg.cho_solve((Rc, True), D.T @ C, check_finite=False)
             Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
             S = np.eye(p) + D @ scipy.linalg.cho_solve((Rc, True), D.T, check_finite=False)
@@ -433,7 +444,8 @@ def dense_hamiltonian(
     n = A.shape[0]
     H = np.empty((2 * n, 2 * n))
     if D.any():
-        Rinv = np.linalg.inv(gamma * gamma * np.eye(D.shape[1]) - D.T @ D)
+        Rc = _level_cholesky(D, gamma)
+        Rinv = scipy.linalg.cho_solve((Rc, True), np.eye(D.shape[1]), check_finite=False)
         BR = B @ Rinv
         F = A + BR @ (D.T @ C)
         H[:n, :n] = F
@@ -456,7 +468,8 @@ def imaginary_axis_frequencies(
     axis at level ``gamma``: every ``w`` where ``gamma`` is a singular value of ``G(j w)`` is
     among them, plus possibly spurious ones (the caller evaluates ``sigma_max`` there).
 
-    ``(A, B, C, D)``: a stable, balanced continuous realisation with ``gamma > sigma_max(D)``;
+    ``(A, B, C, D)``: a stable, balanced continuous realisation with ``gamma > sigma_max(D)``
+    (else ``ValueError``);
     ``min_pole_magnitude`` the smallest ``|eig(A)|`` (decides whether the squared route is accurate
     enough); ``rtol`` the relative distance to the axis below which an eigenvalue is flagged;
     ``method`` ``"dense"``, ``"squared"`` or ``"auto"``.
