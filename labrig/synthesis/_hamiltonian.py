@@ -159,11 +159,11 @@ def is_tridiagonal(A: np.ndarray) -> bool:
     return np.count_nonzero(A) == inside
 
 
-def _level_cholesky(D: np.ndarray, gamma: float) -> np.ndarray:
-    """Lower Cholesky factor of ``gamma^2 I - D^T D`` (m, m); ``ValueError`` when ``gamma`` is not
-    above ``sigma_max(D)`` (the Hamiltonian of the level test needs it)."""
+def _level_cholesky(R: np.ndarray, D: np.ndarray, gamma: float) -> np.ndarray:
+    """Lower Cholesky factor of ``R = gamma^2 I - D^T D`` (m, m); ``ValueError`` when ``gamma`` is
+    not above ``sigma_max(D)`` (the Hamiltonian of the level test needs it)."""
     try:
-        return np.linalg.cholesky(gamma * gamma * np.eye(D.shape[1]) - D.T @ D)
+        return np.linalg.cholesky(R)
     except np.linalg.LinAlgError:
         raise ValueError(
             f"gamma must exceed sigma_max(D) = {np.linalg.norm(D, 2):.17g} (gamma^2 I - D^T D "
@@ -193,7 +193,7 @@ class Hamiltonian:
         has_d = bool(D.any())
         if has_d:
             p = C.shape[0]
-            Rc = _level_cholesky(D, gamma)
+            Rc = _level_cholesky(gamma * gamma * np.eye(m) - D.T @ D, D, gamma)
             Rinv_DtC = scipy.linalg.cho_solve((Rc, True), D.T @ C, check_finite=False)
             Bg = scipy.linalg.solve_triangular(Rc, B.T, lower=True, check_finite=False).T
             S = np.eye(p) + D @ scipy.linalg.cho_solve((Rc, True), D.T, check_finite=False)
@@ -444,8 +444,9 @@ def dense_hamiltonian(
     n = A.shape[0]
     H = np.empty((2 * n, 2 * n))
     if D.any():
-        Rc = _level_cholesky(D, gamma)
-        Rinv = scipy.linalg.cho_solve((Rc, True), np.eye(D.shape[1]), check_finite=False)
+        R = gamma * gamma * np.eye(D.shape[1]) - D.T @ D
+        _level_cholesky(R, D, gamma)  # the check (numpy's inv is the cheaper inverse here)
+        Rinv = np.linalg.inv(R)
         BR = B @ Rinv
         F = A + BR @ (D.T @ C)
         H[:n, :n] = F
