@@ -518,15 +518,8 @@ def _full_order_reference(P: control.StateSpace, nmeas: int,
 
 
 def _norm(sys: control.StateSpace) -> float:
-    """H-infinity norm of a sampled system. The open loop's delay states sit at ``z = 0``, where
-    the norm's pole screening takes a harmless ``log(0)``; when the discrete level test fails
-    by rounding at a peak at the Nyquist frequency, the continuous bilinear equivalent (the same
-    norm) is used, as the optimizer does."""
-    with np.errstate(divide="ignore"):
-        try:
-            return float(hinfnorm(sys)[0])
-        except np.linalg.LinAlgError:
-            return float(hinfnorm(bilinear_continuous(sys))[0])
+    """H-infinity norm of a sampled system (``labrig.synthesis.hinfnorm``)."""
+    return float(hinfnorm(sys)[0])
 
 
 def _values_range(res) -> str:
