@@ -451,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{synth_s.get(n, 0.0):8.1f}")
     print("  tuned values (fc in rad/s; relaxed laws: range over the 25 nodes):")
     for n in LAWS:
-        print(f"    {n:<22}{_values_range(results[n])}")
+        print(f"    {n:<22}{_values_text(results[n], summary=True)}")
     print(f"  damping % of modes 1-{n_modes} (open loop -> laws):")
     for i, n in enumerate(rows):
         print(f"    {n:<22}" + " ".join(f"{100 * z:5.2f}" for z in damping[i]))
@@ -522,28 +522,23 @@ def _norm(sys: control.StateSpace) -> float:
     return float(hinfnorm(sys)[0])
 
 
-def _values_range(res) -> str:
-    """The tuned values of a law in one line (a relaxed law's per-node values as min..max)."""
-    parts = []
-    for key, value in res.values().items():
-        v = np.atleast_1d(np.asarray(value, dtype=float))
-        parts.append(f"{key} {v[0]:.4g}" if v.size == 1 else
-                     f"{key} {v.min():.4g}..{v.max():.4g}")
-    return ", ".join(parts)
-
-
 def _labelled(K: control.StateSpace) -> control.StateSpace:
     return control.ss(K.A, K.B, K.C, K.D, K.dt, inputs=SENSORS, outputs=ACTUATORS)
 
 
-def _values_text(res) -> str:
-    """The tuned physical values of a law (``p``, ``p1``, ``p2``, ``fc`` in rad/s), as text."""
+def _values_text(res, summary: bool = False) -> str:
+    """The tuned physical values of a law (``p``, ``p1``, ``p2``, ``fc`` in rad/s), as text: every
+    value, or with ``summary`` a relaxed law's per-node values as their range ``min..max``."""
     parts = []
     for key, value in res.values().items():
         v = np.atleast_1d(np.asarray(value, dtype=float))
-        parts.append(f"{key} = {v[0]:.6g}" if v.size == 1 else
-                     f"{key} = [{', '.join(f'{x:.6g}' for x in v)}]")
-    return "; ".join(parts)
+        if v.size == 1:
+            parts.append(f"{key} {v[0]:.4g}" if summary else f"{key} = {v[0]:.6g}")
+        elif summary:
+            parts.append(f"{key} {v.min():.4g}..{v.max():.4g}")
+        else:
+            parts.append(f"{key} = [{', '.join(f'{x:.6g}' for x in v)}]")
+    return (", " if summary else "; ").join(parts)
 
 
 def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpace:
