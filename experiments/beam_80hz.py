@@ -47,7 +47,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -166,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             red = analysis.reduction(before, after)
             f_s, s_measured = measured_sensitivity(y, rate, before_window, after_window)
             j_max = int(np.argmax(s_measured))
-            sim_s = simulator_sensitivity(rig, controller_sys)
+            sim_s = simulator_sensitivity(rig, controller_sys, args.frequency)
             u1 = res.actuator(CONTROL_ACTUATOR)
             limits1 = rig.limits_v[rig.actuators.index(CONTROL_ACTUATOR)]
             peak_u1 = float(np.max(np.abs(u1)))
@@ -190,8 +192,10 @@ def main(argv: list[str] | None = None) -> int:
             if sim_s is not None:
                 run.metric("simulator_max_sensitivity", sim_s[1], "1")
                 run.metric("simulator_max_sensitivity_hz", sim_s[0], "Hz")
+                run.metric("simulator_predicted_reduction_percent", 100 * (1 - sim_s[2]), "%")
             predicted = _design_metric(source, "predicted_reduction_percent")
             predicted_max_s = _design_metric(source, "max_sensitivity")
+            design_hz = _design_param(source, "frequency_hz")
             if predicted is not None:
                 run.metric("predicted_reduction_percent", predicted, "%")
             if predicted_max_s is not None:
@@ -211,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
           f"({before_window[0]:g}-{before_window[1]:g} s), after {after:.5g} V "
           f"({after_window[0]:g}-{after_window[1]:g} s)")
     predicted_text = "" if predicted is None else f"; the design predicted {predicted:.1f} %"
+    if predicted is not None and design_hz is not None and design_hz != args.frequency:
+        predicted_text += f" at its {design_hz:g} Hz"
     print(f"  reduction: {red.percent:.1f} % ({red.db:.1f} dB); target >= {TARGET_PERCENT:g} %: "
           f"{met}{predicted_text}")
     predicted_s_text = ("" if predicted_max_s is None
@@ -221,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{predicted_s_text}")
     if sim_s is not None:
         print(f"  the simulator's linear plant (FEM and front end, ZOH, one sample of latency) "
-              f"with this controller: max |S| = {sim_s[1]:.2f} at {sim_s[0]:.1f} Hz")
+              f"with this controller: max |S| = {sim_s[1]:.2f} at {sim_s[0]:.1f} Hz; "
+              f"predicted reduction at {args.frequency:g} Hz {100 * (1 - sim_s[2]):.1f} %")
     print(f"  {CONTROL_ACTUATOR} peak {peak_u1:.2f} V within limits [{limits1[0]:g}, "
           f"{limits1[1]:g}] V; clamped samples: "
           + ", ".join(f"{k} {v}" for k, v in res.clamped.items()))
@@ -261,11 +268,14 @@ def measured_sensitivity(y: np.ndarray, rate_hz: float, before_s: tuple[float, f
                                    band_hz=(max(2.0, 1.0 / segment_s), 0.45 * rate_hz))
 
 
-def simulator_sensitivity(rig: Rig, controller: object) -> tuple[float, float] | None:
-    """``(frequency_hz, |S|)`` at the peak of the sensitivity of the loop on the simulator's own
-    linear plant (``rig.measured_plant``: the FEM with the sensor front end), sampled as the loop
-    runs it (zero-order hold, one sample of latency); ``None`` on hardware. Example:
-    ``simulator_sensitivity(rig, K)`` gives ``(9.7, 1.76)``."""
+def simulator_sensitivity(rig: Rig, controller: object,
+                          frequency_hz: float) -> tuple[float, float, float] | None:
+    """``(peak_hz, max |S|, |S(frequency_hz)|)``: the peak of the sensitivity of the loop on the
+    simulator's own linear plant (``rig.measured_plant``: the FEM with the sensor front end),
+    sampled as the loop runs it (zero-order hold, one sample of latency), and its value at the
+    test frequency (``1 - |S|`` is the reduction that plant predicts there, since the Act2
+    disturbance reaches the sensor as ``S G2 d``); ``None`` on hardware. Example:
+    ``simulator_sensitivity(rig, K, 80.0)`` gives ``(9.7, 1.76, 0.0002)``."""
     plant = rig.measured_plant
     if plant is None:
         return None
@@ -273,7 +283,9 @@ def simulator_sensitivity(rig: Rig, controller: object) -> tuple[float, float] |
     f = np.geomspace(0.05, 0.49 * rate, 8000)
     s = np.abs(analysis.loop_sensitivity(plant, controller, f, latency_samples=1))
     j = int(np.argmax(s))
-    return float(f[j]), float(s[j])
+    at = np.abs(analysis.loop_sensitivity(plant, controller, np.array([frequency_hz]),
+                                          latency_samples=1))[0]
+    return float(f[j]), float(s[j]), float(at)
 
 
 def load_controller(source: str | Path) -> object:
@@ -329,19 +341,29 @@ def _run_chain(args: argparse.Namespace, out: Path) -> None:
         raise LabrigError(f"beam-design ended with exit code {code}; beam-80hz --all stopped")
 
 
-def _design_metric(source: str | Path, name: str) -> float | None:
-    """A scalar metric of the design (e.g. the predicted reduction), when ``source`` is a
-    beam-design run."""
+def _design_value(source: str | Path, read: Callable[[Any], Any]) -> float | None:
+    """``read(run)`` as a float when ``source`` is a beam-design run (folder or run file), else
+    ``None`` (a controller given as a model file has no design record)."""
     path = Path(str(source))
     path = path / "run.h5" if path.is_dir() else path
     if path.suffix != ".h5" or not path.is_file():
         return None
     try:
         with open_run(path) as run:
-            metric = run.results.metrics.get(name)
+            value = read(run)
     except LabrigError:
         return None
-    return None if metric is None else float(metric.value)
+    return None if value is None else float(value)
+
+
+def _design_metric(source: str | Path, name: str) -> float | None:
+    """A scalar metric of the design (e.g. the predicted reduction)."""
+    return _design_value(source, lambda run: getattr(run.results.metrics.get(name), "value", None))
+
+
+def _design_param(source: str | Path, name: str) -> float | None:
+    """A numeric parameter of the design (e.g. its ``frequency_hz``)."""
+    return _design_value(source, lambda run: run.metadata.get("parameters", {}).get(name))
 
 
 def _progress(done: int, total: int) -> None:

@@ -141,6 +141,24 @@ def test_chain_identify_design_80hz_reduction_from_the_raw_stream(tmp_path, caps
         assert metrics["clamped_act1"].value == 0
         assert (test.parent / "beam_80hz.png").read_bytes()[:4] == b"\x89PNG"
 
+    # off the design frequency the resonator rejects less; the simulator's linear plant predicts
+    # how much, and the design's 80 Hz prediction is labelled as such
+    assert run_experiment("beam-80hz", [
+        "--rig", cal, "--out", runs, "--live", "off", "--duration", str(DURATION_S),
+        "--switch-on", str(SWITCH_ON_S), "--settle", str(SETTLE_S),
+        "--fade-in", str(FADE_S), "--frequency", "82"]) == 0
+    assert re.search(r"the design predicted [0-9.]+ % at its 80 Hz", capsys.readouterr().out)
+    (off_design,) = [r for r in _runs(tmp_path / "runs", "beam-80hz") if r != test]
+    with open_run(off_design) as run:
+        y = run.streams["sensors"]["sensor"]
+        rate = run.streams["sensors"].sample_rate_hz
+        before, _ = analysis.amplitude_at(y, rate, 82.0, FADE_S + SETTLE_S, SWITCH_ON_S)
+        after, _ = analysis.amplitude_at(y, rate, 82.0, SWITCH_ON_S + SETTLE_S, DURATION_S)
+        measured = analysis.reduction(before, after).percent
+        linear = run.results.metrics["simulator_predicted_reduction_percent"].value
+    assert measured == pytest.approx(linear, abs=3.0)
+    assert measured < predicted - 1.0
+
 
 def test_80hz_without_a_design_run_names_the_command_to_run(tmp_path):
     with pytest.raises(LabrigError, match="labrig run beam-design"):
