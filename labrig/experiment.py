@@ -70,6 +70,9 @@ VERSIONED = {
     "slycot": "slycot",
     "h5py": "h5py",
     "rerun_sdk": "rerun-sdk",
+    "python_can": "python-can",
+    "cantools": "cantools",
+    "cvxpy": "cvxpy",
 }
 
 
