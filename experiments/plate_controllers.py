@@ -746,6 +746,9 @@ def _figure_modes(path: Path, rows: list[str], modes: list, damping: np.ndarray,
         ax1.bar(x, 100 * damping[i], width, label=n.replace("_", " "))
         if i:
             ax2.bar(x, shift[i], width, label=n.replace("_", " "), color=f"C{i}")
+        for k in np.flatnonzero(np.isnan(damping[i])):   # no closed-loop partner (match_modes)
+            ax1.annotate("no partner", (x[k], 0.0), xycoords=("data", "axes fraction"),
+                         rotation=90, ha="center", va="bottom", fontsize=6, color=f"C{i}")
     ax1.set_yscale("log")
     ax1.set_ylabel("damping ratio (%)")
     ax1.legend(fontsize=7, ncols=3)
