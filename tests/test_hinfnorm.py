@@ -646,6 +646,42 @@ def test_schur_fallback_for_defective_a() -> None:
     assert hinfnorm(sys)[0] == pytest.approx(1.0, rel=1e-10)
 
 
+@pytest.mark.parametrize("route", ["real_modal", "discrete", "eigenvectors", "schur"])
+def test_screened_candidates_reuse_their_response(route: str) -> None:
+    # the screening keeps the G it computed for the selected candidates and adds only dG/dw:
+    # values and slopes must be those of a full evaluation there (real modal, eigenvector and
+    # Schur routes), and the slopes must match finite differences
+    hinf = importlib.import_module("labrig.synthesis.hinfnorm")
+    rng = np.random.default_rng(7)
+    if route == "schur":
+        n = 40  # a chain of 40 equal poles: defective, the Schur route
+        A = -np.eye(n) + np.diag(np.full(n - 1, 0.5), 1)
+        sys = control.ss(A, rng.standard_normal((n, 3)), rng.standard_normal((2, n)),
+                         np.zeros((2, 3)))
+    else:
+        sys = modal_system(60, 4, 3, rng)
+        if route == "discrete":
+            sys = control.c2d(sys, 1e-4)  # still block diagonal
+        elif route == "eigenvectors":
+            Q = np.linalg.qr(rng.standard_normal((60, 60)))[0]
+            sys = control.ss(Q.T @ sys.A @ Q, Q.T @ sys.B, sys.C @ Q, sys.D)
+    fr = FrequencyResponse(sys)
+    assert fr.real_modal == (route in ("real_modal", "discrete"))
+    assert fr.modal == (route != "schur")
+    peak = hinf._Peak(fr, 1e-8)
+    top = 3000.0 * 1e-4 if route == "discrete" else 3000.0
+    w = np.linspace(0.0, top, 12)[1:]
+    sel, f, g, upper = peak.screened_values_and_slopes(w, 0.0)
+    assert sel.size == w.size
+    f_ref, g_ref = peak.values_and_slopes(w)
+    np.testing.assert_allclose(f, f_ref, rtol=1e-13)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-10, atol=1e-12 * float(np.abs(g_ref).max()))
+    np.testing.assert_allclose(upper, f_ref, rtol=1e-13)
+    h = 1e-6 * top
+    fd = (peak.values(w + h) - peak.values(w - h)) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * float(np.abs(fd).max()))
+
+
 def test_beam_closed_loop_on_the_schur_route() -> None:
     # the beam design's kind of closed loop (27 states, nearly defective A): Schur route, its
     # response, frequency derivative and gradient partials against direct solves, AB13DD's norm

@@ -369,6 +369,18 @@ class FrequencyResponse:
         ds = (-1j * self.dt) * s[:, None, None] if self.dt else -1j
         return G, dG * ds
 
+    def _derivative(self, w: np.ndarray) -> np.ndarray:
+        """``dG/d omega`` alone at finite frequencies ``w`` (K,) of a system with poles (the
+        second half of :meth:`response_and_derivative`, for points whose ``G`` is known)."""
+        s = self.points(w)
+        if self.modal:
+            d = 1.0 / (s[:, None] - self.poles)
+            dG = self._modal_product(d * d)
+        else:
+            dG = self._schur_solves(s, 2)
+        ds = (-1j * self.dt) * s[:, None, None] if self.dt else -1j
+        return dG * ds
+
     def sigma_max(self, omega: Sequence[float] | np.ndarray | float) -> np.ndarray:
         """Largest singular value of ``G`` at each frequency (rad/s), shape (K,)."""
         return _sigma_max(self.response(omega))
@@ -624,7 +636,11 @@ class _Peak:
             u0 = G[k, :, j] / np.sqrt(np.maximum(cols[k, j], 1e-300))[:, None]
             lower = np.linalg.norm(np.einsum("kp,kpm->km", u0.conj(), G), axis=1)
             sel = np.flatnonzero(fro >= keep * lower.max())
-            f, g = self.values_and_slopes(w[sel])
+            # the selected candidates' G is at hand: only their derivative is computed
+            dG = self.fr._derivative(w[sel] / self.dt if self.dt else w[sel])
+            if self.dt:
+                dG /= self.dt
+            f, g = self._top_and_slope(G[sel], dG)
             fro[sel] = f
             return sel, f, g, fro
         f, g = self.values_and_slopes(w)
