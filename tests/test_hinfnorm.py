@@ -682,6 +682,33 @@ def test_screened_candidates_reuse_their_response(route: str) -> None:
     np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * float(np.abs(fd).max()))
 
 
+@pytest.mark.parametrize("n_states", [40, 100])
+def test_real_modal_balancing_on_the_diagonals(n_states: int) -> None:
+    # the closed-form balancing of a real modal form touches only the three diagonals: it must
+    # equal the dense similarity T^-1 A T, leave every 2 x 2 block with |b| = |c|, and keep G
+    hinf = importlib.import_module("labrig.synthesis.hinfnorm")
+    sys = modal_system(n_states, 3, 2, np.random.default_rng(11))
+    A, B, C = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C))
+    As, Bs, Cs = hinf._balance_real_modal(A, B, C)
+    # the scaling T: from C T on the displacement states, from T^-1 B on the velocity states
+    c2, b2 = np.einsum("pk,pk->k", C, C), np.einsum("km,km->k", B, B)
+    assert np.all((c2 > 0.0) | (b2 > 0.0))
+    t = np.where(c2 > 0.0, np.einsum("pk,pk->k", Cs, C) / np.where(c2 > 0.0, c2, 1.0),
+                 b2 / np.where(c2 > 0.0, 1.0, np.einsum("km,km->k", Bs, B)))
+    np.testing.assert_allclose(Cs, C * t[None, :], rtol=1e-14)
+    np.testing.assert_allclose(As, A * (1.0 / t)[:, None] * t[None, :], rtol=1e-13, atol=0.0)
+    np.testing.assert_allclose(Bs * t[:, None], B, rtol=1e-13)
+    up, lo = np.diag(As, 1), np.diag(As, -1)
+    pair = (up != 0.0) & (lo != 0.0)
+    assert pair.sum() == n_states // 2
+    np.testing.assert_allclose(np.abs(up[pair]), np.abs(lo[pair]), rtol=1e-14)
+    w = np.array([60.0, 700.0, 4000.0])
+    np.testing.assert_allclose(
+        FrequencyResponse.from_arrays(As, Bs, Cs, sys.D).response(w), freqresp(sys, w),
+        rtol=1e-10,
+    )
+
+
 def test_beam_closed_loop_on_the_schur_route() -> None:
     # the beam design's kind of closed loop (27 states, nearly defective A): Schur route, its
     # response, frequency derivative and gradient partials against direct solves, AB13DD's norm

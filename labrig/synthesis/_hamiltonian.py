@@ -347,9 +347,10 @@ class Hamiltonian:
         U = np.zeros((2 * n, 2 * n))
         coef = np.zeros((n, 2 * n))  # row k: the coefficients of W v_k on the rows of U
         dot = np.dot
+        U[0] = w
         for k in range(n):
             r = 2 * k
-            U[r] = w
+            w = U[r]  # v_k, normalised into its row by the previous step
             Jw = U[r + 1]
             Jw[:n] = w[n:]
             np.negative(w[:n], out=Jw[n:])
@@ -364,21 +365,19 @@ class Hamiltonian:
             w -= dot(c, Uk)
             c2 = dot(Uk, w)
             w -= dot(c2, Uk)
-            c += c2
-            after2 = float(dot(w, w))
-            coef[k, : r + 2] = c
+            np.add(c, c2, out=coef[k, : r + 2])
             if k + 1 == n:
                 break
-            after = math.sqrt(after2)
+            after = math.sqrt(float(dot(w, w)))
             if after > tiny:
                 Hk[k + 1, k] = after
-                w /= after
+                np.divide(w, after, out=U[r + 2])
             else:
                 # an invariant subspace: continue from a random vector of the complement
                 w = np.random.default_rng((20011, k)).standard_normal(2 * n)
                 for _ in range(2):
                     w -= dot(dot(Uk, w), Uk)
-                w /= math.sqrt(dot(w, w))
+                np.divide(w, math.sqrt(dot(w, w)), out=U[r + 2])
         Hk += np.triu(coef[:, 0::2].T)
 
     def _arnoldi_structured(self, w: np.ndarray, Hk: np.ndarray, tiny: float) -> None:

@@ -683,12 +683,20 @@ def _balance_real_modal(
     A: np.ndarray, B: np.ndarray, C: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Balance each 2 x 2 block ``[[a, b], [c, d]]`` of a real modal form to ``|b'| = |c'|`` by a
-    diagonal state scaling (the closed form of what :func:`balance` does for such an ``A``)."""
+    diagonal state scaling (the closed form of what :func:`balance` does for such an ``A``).
+    ``A`` is tridiagonal: ``T^-1 A T`` is formed on its three diagonals only."""
+    n = A.shape[0]
     up, lo = np.diag(A, 1), np.diag(A, -1)
     i = np.flatnonzero((up != 0.0) & (lo != 0.0))
-    t = np.ones(A.shape[0])
+    t = np.ones(n)
     t[i + 1] = np.sqrt(np.abs(lo[i] / up[i]))
-    return A * (1.0 / t)[:, None] * t[None, :], B / t[:, None], C * t[None, :]
+    inv = 1.0 / t
+    As = A.copy()
+    flat = As.reshape(-1)
+    flat[:: n + 1] = np.diag(A) * inv * t
+    flat[1 :: n + 1] = up * inv[:-1] * t[1:]
+    flat[n :: n + 1] = lo * inv[1:] * t[:-1]
+    return As, B / t[:, None], C * t[None, :]
 
 
 def _bilinear(
