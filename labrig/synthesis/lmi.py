@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cvxpy as cp
 import numpy as np
@@ -99,23 +99,9 @@ def _complement_basis(M: np.ndarray) -> np.ndarray:
     return U[:, rank:]
 
 
-@dataclass(frozen=True)
-class _Scaled:
-    """The plant in scaled coordinates: ``x = T x~`` with ``T = diag(t)``, time scaled by w0."""
-
-    A: np.ndarray
-    B1: np.ndarray
-    B2: np.ndarray
-    C1: np.ndarray
-    C2: np.ndarray
-    D11: np.ndarray
-    D12: np.ndarray
-    D21: np.ndarray
-    t: np.ndarray
-    w0: float
-
-
-def _scale(parts: PlantParts) -> _Scaled:
+def _scale(parts: PlantParts) -> tuple[PlantParts, np.ndarray]:
+    """The plant in scaled coordinates ``x = T x~`` (``T = diag(t)``, returned too), time scaled
+    by the median pole magnitude, controls and measurements normalised."""
     A = parts.A
     poles = np.abs(np.linalg.eigvals(A)) if A.size else np.zeros(0)
     w0 = float(np.median(poles)) if poles.size and np.median(poles) > 0 else 1.0
@@ -137,13 +123,13 @@ def _scale(parts: PlantParts) -> _Scaled:
     M[:n, :n], M[:n, n : n + B.shape[1]], M[n : n + C.shape[0], :n] = A, B, C
     _, (scaling, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
     t = scaling[:n]
-    return _Scaled(
-        A * t[None, :] / t[:, None], B1 / t[:, None], B2 / t[:, None], C1 * t[None, :],
-        C2 * t[None, :], parts.D11, D12, D21, t, w0,
-    )
+    return replace(
+        parts, A=A * t[None, :] / t[:, None], B1=B1 / t[:, None], B2=B2 / t[:, None],
+        C1=C1 * t[None, :], C2=C2 * t[None, :], D12=D12, D21=D21,
+    ), t
 
 
-def _solve(p: _Scaled, TR: np.ndarray, TS: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+def _solve(p: PlantParts, TR: np.ndarray, TS: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """One SDP in R = TR R~ TR^T, S = TS S~ TS^T; returns (gamma, R, S) or raises RuntimeError."""
     A, B1, C1 = p.A, p.B1, p.C1
     n, nw, nz = A.shape[0], B1.shape[1], C1.shape[0]
@@ -220,7 +206,7 @@ def lmi_bound(parts: PlantParts, passes: int = 4) -> LmiBound:
     if passes < 1:
         raise ValueError(f"passes must be at least 1, got {passes}")
     started = time.perf_counter()
-    p = _scale(parts)
+    p, t = _scale(parts)
     n = p.A.shape[0]
     TR = TS = np.eye(n)
     levels: list[float] = []
@@ -241,12 +227,12 @@ def lmi_bound(parts: PlantParts, passes: int = 4) -> LmiBound:
     gamma, R, S = best  # type: ignore[misc] - the first pass either succeeded or raised
     spread = (max(levels[-2:]) - min(levels[-2:])) / gamma if len(levels) > 1 else 0.0
     # back to the plant's coordinates x = T x~ (the frequency scaling leaves R and S unchanged)
-    Tm = np.diag(p.t)
+    Tm = np.diag(t)
     return LmiBound(
         gamma=gamma,
         tol=spread + 10 * SOLVER_TOL,
         levels=tuple(levels),
         R=Tm @ R @ Tm,
-        S=np.diag(1.0 / p.t) @ S @ np.diag(1.0 / p.t),
+        S=np.diag(1.0 / t) @ S @ np.diag(1.0 / t),
         solve_time_s=time.perf_counter() - started,
     )
