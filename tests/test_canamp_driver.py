@@ -224,7 +224,7 @@ def test_constructor_arguments_are_validated_by_name(bus_channel):
 
 def test_open_amplifier_from_settings_with_a_simulated_node(bus_channel):
     amp = open_amplifier(
-        {"backend": "canamp", "interface": "virtual", "channel": bus_channel,
+        {"backend": "canamp", "interface": "ipc", "channel": bus_channel,
          "simulate_node": True, "node_id": 4, "gain_v_per_v": [20.0, 30.0],
          "limits_v": [-50.0, 150.0], "status_period_s": 0.01, **RELAXED},
         channels=["act1", "act2"],
@@ -246,7 +246,12 @@ def test_open_amplifier_from_settings_with_a_simulated_node(bus_channel):
         ({"interface": "virtual", "bogus": 1}, "unknown keys"),
         ({"interface": "virtual", "bitrate": "fast"}, "bitrate"),
         ({"interface": "virtual", "log": "mf4"}, "log"),
-        ({"interface": "socketcan", "channel": "can0", "simulate_node": True}, "virtual"),
+        ({"interface": "socketcan", "channel": "can0", "simulate_node": True}, "'ipc'"),
+        ({"interface": "virtual", "channel": "x", "simulate_node": True},
+         r"interface = 'virtual' with simulate_node = true.*one process only.*write interface "
+         r"= 'ipc'"),
+        ({"interface": "ipc", "simulate_node": True}, r"channel: expected a bus name"),
+        ({"interface": "ipc", "channel": "x", "simulate_node": "yes"}, "simulate_node"),
         ({"interface": "virtual", "limits_v": "wide"}, "limits_v"),
     ],
 )

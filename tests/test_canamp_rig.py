@@ -21,7 +21,7 @@ BEAM = Path(__file__).resolve().parents[1] / "calibrations" / "beam.toml"
 def canamp_calibration(tmp_path: Path, extra: str = "") -> Path:
     text = BEAM.read_text()
     table = (
-        '[amplifier]\nbackend = "canamp"\n\n[amplifier.canamp]\ninterface = "virtual"\n'
+        '[amplifier]\nbackend = "canamp"\n\n[amplifier.canamp]\ninterface = "ipc"\n'
         f'channel = "rig-{uuid.uuid4().hex}"\nsimulate_node = true\nstatus_timeout_s = 0.5\n'
         "heartbeat_timeout_s = 1.0\nnode_watchdog_s = 1.0\nack_timeout_s = 0.2\n" + extra + "\n"
     )
@@ -36,7 +36,7 @@ def test_an_acquisition_runs_through_the_can_amplifier(tmp_path):
     with Rig.open(canamp_calibration(tmp_path)) as rig:
         amp = rig.amplifier
         stage = rig.daq.power_stage
-        assert amp.sim_node.stage.stage is stage
+        assert amp.sim_node.power_stage is stage
         assert amp.gain_v_per_v.tolist() == [20.0, 20.0]
         assert amp.limits_v.tolist() == [[-50.0, 150.0], [-50.0, 150.0]]
         t = np.arange(2500) / 5000.0

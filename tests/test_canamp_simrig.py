@@ -1,5 +1,6 @@
-"""A simulated rig supervised over a virtual CAN bus: the canamp backend opened from settings
-with simulate_node drives the power stage of drivers.sim's SimDaq, and a stage fault ends the run
+"""A simulated rig supervised over the inter-process CAN bus: the canamp backend opened from
+settings with simulate_node starts the node in a process of its own, which drives the power stage
+of drivers.sim's SimDaq (in this process) over its control link, and a stage fault ends the run
 through the CAN supervision."""
 
 from __future__ import annotations
@@ -28,13 +29,13 @@ def test_a_sim_daq_power_stage_is_configured_enabled_and_tripped_over_can():
     daq = SimDaq(plant, ai_channels=["ai0"], ao_channels=["ao0"])
     events = []
     amp = open_amplifier(
-        {"backend": "canamp", "interface": "virtual", "channel": f"simrig-{uuid.uuid4().hex}",
+        {"backend": "canamp", "interface": "ipc", "channel": f"simrig-{uuid.uuid4().hex}",
          "simulate_node": True, "gain_v_per_v": 20.0, "limits_v": [-50.0, 150.0], **RELAXED},
         daq=daq, channels=["act1"], on_fault=events.append,
     )
     try:
         stage = daq.power_stage
-        assert amp.sim_node.stage.stage is stage
+        assert amp.sim_node.power_stage is stage
         assert stage.gain_v_per_v.tolist() == [20.0]
         assert stage.limits_v.tolist() == [[-50.0, 150.0]]
         ai, ao = daq.configure(Timing(TimingMode.SINGLE_POINT, 1000.0),

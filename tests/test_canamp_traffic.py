@@ -90,7 +90,7 @@ def test_summary_counts_frames_per_id_bus_off_and_foreign_frames(tmp_path):
 
 def test_open_amplifier_logs_next_to_the_run_path(tmp_path):
     channel = f"canamp-log2-{uuid.uuid4().hex}"
-    amp = open_amplifier({"interface": "virtual", "channel": channel, "simulate_node": True,
+    amp = open_amplifier({"interface": "ipc", "channel": channel, "simulate_node": True,
                           "log": "asc", "limits_v": [-10.0, 10.0], **RELAXED},
                          channels=["act1"], run_path=tmp_path / "run.h5")
     amp.enable()

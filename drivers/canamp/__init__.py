@@ -5,7 +5,7 @@ The registry's entry point is :func:`open_amplifier`; calibration files select i
 
 Example::
 
-    >>> amp = open_amplifier({"interface": "virtual", "channel": "doc-init", "simulate_node": True,
+    >>> amp = open_amplifier({"interface": "ipc", "channel": "doc-init", "simulate_node": True,
     ...                       "limits_v": [-50.0, 150.0]}, channels=["act1", "act2"])
     >>> amp.enable(); amp.status().ok
     True
@@ -17,6 +17,9 @@ from __future__ import annotations
 from typing import Any
 
 from drivers.canamp.driver import CanAmplifier, FaultEvent, fault_text
+from drivers.canamp.ipcbus import INTERFACE as IPC_INTERFACE
+from drivers.canamp.ipcbus import IpcBus
+from drivers.canamp.nodeproc import NodeProcess, NodeProcessError
 from drivers.canamp.protocol import Protocol, bus_load, frame_bits, load_database
 from drivers.canamp.simnode import SimAmplifierNode
 from drivers.canamp.traffic import TrafficLog, log_path_next_to, show, summarise
@@ -24,6 +27,9 @@ from drivers.canamp.traffic import TrafficLog, log_path_next_to, show, summarise
 __all__ = [
     "CanAmplifier",
     "FaultEvent",
+    "IpcBus",
+    "NodeProcess",
+    "NodeProcessError",
     "Protocol",
     "SimAmplifierNode",
     "TrafficLog",
@@ -116,13 +122,27 @@ def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
     if "on_fault" in context:
         options["on_fault"] = context["on_fault"]
 
+    simulate = settings.get("simulate_node", False)
+    if not isinstance(simulate, bool):
+        raise _bad("simulate_node", "true or false", simulate)
     node = None
-    if settings.get("simulate_node", False):
-        if interface != "virtual":
-            raise _bad("simulate_node", "true only with interface = 'virtual' (a simulated node "
-                       "never goes on a real bus)", f"interface {interface!r}")
+    if simulate:
+        if interface == "virtual":
+            raise ValueError(
+                f"{TABLE} interface = 'virtual' with simulate_node = true: python-can's virtual "
+                "bus connects buses inside one process only, and the simulated node runs in a "
+                f"process of its own, as a real amplifier on the bus; write interface = "
+                f"'{IPC_INTERFACE}' (the inter-process bus of this machine; channel = "
+                f"{channel!r} names it)"
+            )
+        if interface != IPC_INTERFACE:
+            raise _bad("simulate_node", f"true only with interface = '{IPC_INTERFACE}' (a "
+                       "simulated node never goes on a real bus)", f"interface {interface!r}")
+        if not isinstance(channel, str) or not channel:
+            raise _bad("channel", f"a bus name for interface '{IPC_INTERFACE}' (any string, "
+                       "e.g. 'beam'; rigs on the same name share the bus)", channel)
         node = _start_sim_node(settings.get("sim_node", {}), channel, options, len(channels),
-                               getattr(context.get("daq"), "power_stage", None))
+                               getattr(context.get("daq"), "power_stage", None), bus_options)
     try:
         amp = CanAmplifier.open(interface=interface, channel=channel, bitrate=bitrate,
                                 channels=list(channels), bus_options=bus_options,
@@ -139,7 +159,7 @@ def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
 
 
 def _start_sim_node(table: Any, channel: Any, options: dict, n_channels: int,
-                    stage: Any) -> SimAmplifierNode:
+                    stage: Any, bus_options: dict) -> NodeProcess:
     if not isinstance(table, dict) or set(table) - _SIM_NODE_KEYS:
         raise ValueError(f"{TABLE[:-1]}.sim_node]: expected a table with keys from "
                          f"{sorted(_SIM_NODE_KEYS)}, got {table!r}")
@@ -148,8 +168,9 @@ def _start_sim_node(table: Any, channel: Any, options: dict, n_channels: int,
         node_channels = max(options.get("node_channels", range(n_channels))) + 1
     extra = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()
              if k != "channels"}
-    return SimAmplifierNode(
-        channel, interface="virtual", node_id=options.get("node_id", 1), channels=node_channels,
-        status_period_s=options.get("status_period_s", 0.02),
-        heartbeat_period_s=options.get("heartbeat_period_s", 0.05), power_stage=stage, **extra,
+    return NodeProcess(
+        channel, interface=IPC_INTERFACE, node_id=options.get("node_id", 1),
+        channels=node_channels, status_period_s=options.get("status_period_s", 0.02),
+        heartbeat_period_s=options.get("heartbeat_period_s", 0.05), power_stage=stage,
+        bus_options=bus_options, **extra,
     ).start()

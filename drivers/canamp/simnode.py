@@ -77,7 +77,9 @@ class SimAmplifierNode:
 
     ``channels``: number of amplifier channels (1..32; default: the power stage's, else 2).
     Periods and thresholds are in seconds, volts and degrees Celsius. ``power_stage``: an
-    optional ``drivers.sim`` power stage to drive.
+    optional ``drivers.sim`` power stage to drive; ``stage_link``: instead, an object with the
+    surface of :class:`~drivers.canamp.stage.PowerStageLink` (a stage in another process,
+    :class:`drivers.canamp.nodeproc.RemoteStage`).
 
     Example::
 
@@ -102,9 +104,12 @@ class SimAmplifierNode:
         load_capacitance_f: float = 50e-9,
         power_stage: Any = None,
         bus_options: dict | None = None,
+        stage_link: Any = None,
     ) -> None:
         if channels is None:
             channels = 2 if power_stage is None else len(power_stage.channels)
+        if power_stage is not None and stage_link is not None:
+            raise ValueError("give power_stage or stage_link, not both")
         if not isinstance(channels, int) or not 1 <= channels <= MAX_CHANNELS:
             raise ValueError(f"channels must be an integer in 1..{MAX_CHANNELS}, got {channels!r}")
         if not status_period_s > 0 or not heartbeat_period_s > 0:
@@ -117,7 +122,8 @@ class SimAmplifierNode:
         self.output_range_v = (float(output_range_v[0]), float(output_range_v[1]))
         self.over_temperature_c = float(over_temperature_c)
         self.load_capacitance_f = float(load_capacitance_f)
-        self.stage = PowerStageLink(power_stage, channels) if power_stage is not None else None
+        self.stage = (PowerStageLink(power_stage, channels) if power_stage is not None
+                      else stage_link)
         self._bus_args = {"interface": interface, "channel": channel, **(bus_options or {})}
         self._bus: can.BusABC | None = None
         self._state = [ChannelState() for _ in range(channels)]
@@ -128,6 +134,7 @@ class SimAmplifierNode:
         self._heartbeat_counter = 0
         self._host_deadline: float | None = None
         self._host_lost = False
+        self._watchdog_s: float | None = None
         self._last_command: tuple[bytes, can.Message] | None = None
         self._acks_to_drop: int | None = 0
         self._heartbeat_on = True
@@ -189,6 +196,20 @@ class SimAmplifierNode:
     def host_lost(self) -> bool:
         """The node's watchdog fired: no host heartbeat came within the host's timeout."""
         return self._host_lost
+
+    def watchdog_s(self, default: float = DEFAULT_WATCHDOG_S) -> float:
+        """The watchdog time the host's heartbeats last asked for (s), else ``default``."""
+        return self._watchdog_s if self._watchdog_s is not None else default
+
+    def awaiting_host(self) -> bool:
+        """A host heartbeat came and the watchdog has not fired since: the node follows a host."""
+        return self._host_deadline is not None
+
+    def stage_faults_raised(self, indices: list[int]) -> None:
+        """The power stage latched a fault on ``indices``: their status goes out at once (and
+        disables them), as :meth:`raise_fault` does."""
+        with self._lock:
+            self._pending_status.update(indices)
 
     def channel_state(self, index: int) -> ChannelState:
         """A copy of channel ``index``'s state."""
@@ -325,6 +346,7 @@ class SimAmplifierNode:
         if frame.name == "HostHeartbeat":
             with self._lock:
                 timeout_s = frame.signals["TimeoutMs"] / 1000.0 or DEFAULT_WATCHDOG_S
+                self._watchdog_s = timeout_s
                 self._host_deadline = time.monotonic() + timeout_s
                 self._host_lost = False
                 if frame.signals["State"] == HostState.IDLE:
@@ -378,7 +400,7 @@ class SimAmplifierNode:
             if self.stage is not None:
                 self.stage.enable(targets)
         elif command is Command.DISABLE:
-            self._disable(targets)
+            self._disable(targets, wait=True)
         elif command is Command.SET_GAIN:
             gain = signals["Gain"]
             low, high = self.gain_range_v_per_v
@@ -406,12 +428,14 @@ class SimAmplifierNode:
         changes_state = command in (Command.ENABLE, Command.DISABLE, Command.CLEAR_FAULTS)
         return AckResult.OK, targets if changes_state else []
 
-    def _disable(self, targets: Any) -> None:
+    def _disable(self, targets: Any, wait: bool = False) -> None:
+        """Disable ``targets``; ``wait``: until the power stage has switched off (for a host
+        command, acknowledged once done; the node's own disables do not wait)."""
         targets = list(targets)
         for i in targets:
             self._state[i].enabled = False
         if self.stage is not None:
-            self.stage.disable(targets)
+            self.stage.disable(targets, wait=wait)
 
     def _output(self, index: int) -> tuple[float, bool]:
         state = self._state[index]

@@ -27,7 +27,9 @@ _REQUIRED = ("channels", "enable", "disable", "configure", "clear_faults", "gain
 
 
 class PowerStageLink:
-    """Commands ``stage`` on behalf of a node with ``channels`` channels."""
+    """Commands ``stage`` on behalf of a node with ``channels`` channels. Every operation is done
+    when it returns (``wait`` is for the same surface across processes, see
+    :class:`drivers.canamp.nodeproc.RemoteStage`)."""
 
     def __init__(self, stage: Any, channels: int) -> None:
         missing = [name for name in _REQUIRED if not hasattr(stage, name)]
@@ -39,23 +41,24 @@ class PowerStageLink:
             )
         self.stage = stage
 
-    def enable(self, indices: Sequence[int]) -> None:
+    def enable(self, indices: Sequence[int], wait: bool = True) -> None:
         self.stage.enable(list(indices))
 
-    def disable(self, indices: Sequence[int]) -> None:
+    def disable(self, indices: Sequence[int], wait: bool = True) -> None:
         self.stage.disable(list(indices))
 
-    def set_gain(self, indices: Sequence[int], gain_v_per_v: float) -> None:
+    def set_gain(self, indices: Sequence[int], gain_v_per_v: float, wait: bool = True) -> None:
         gain = np.array(self.stage.gain_v_per_v, dtype=float)
         gain[list(indices)] = gain_v_per_v
         self.stage.configure(gain_v_per_v=gain)
 
-    def set_limits(self, indices: Sequence[int], low_v: float, high_v: float) -> None:
+    def set_limits(self, indices: Sequence[int], low_v: float, high_v: float,
+                   wait: bool = True) -> None:
         limits = np.array(self.stage.limits_v, dtype=float)
         limits[list(indices)] = (low_v, high_v)
         self.stage.configure(limits_v=limits)
 
-    def clear_faults(self, indices: Sequence[int]) -> None:
+    def clear_faults(self, indices: Sequence[int], wait: bool = True) -> None:
         """Clear latched faults; the stage clears every channel's at once."""
         self.stage.clear_faults()
 
