@@ -6,9 +6,9 @@ each bus owns a UDP socket on the loopback address, registers its port in a fold
 channel, and sends each frame as one datagram to every other bus registered there. It behaves as a
 CAN bus does where a test can tell: a frame reaches every other node, a node does not receive its
 own frames (unless ``receive_own_messages``), a send never blocks on a slow or stopped receiver
-(whose kernel buffer drops what does not fit, as a CAN controller's receive FIFO overruns), and a
-receiver stamps each frame with its own clock. There is no arbitration, bitrate or bit error: for
-those, a real interface.
+(whose kernel buffer drops what does not fit, as a CAN controller's receive FIFO overruns), and
+each frame is stamped as it arrives (by the kernel, ``SO_TIMESTAMPNS``), not when it is read.
+There is no arbitration, bitrate or bit error: for those, a real interface.
 
 Why not python-can's ``udp_multicast`` on loopback (measured on the development machine,
 Linux 6, no ``vcan`` module, so no ``socketcan``): every socket bound to its port receives the
@@ -58,6 +58,22 @@ _EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
 PEER_REFRESH_S = 0.5
 #: Receive buffer asked of the kernel (bytes); the kernel caps it at ``net.core.rmem_max``.
 RECEIVE_BUFFER_BYTES = 1 << 20
+
+
+#: ``SO_TIMESTAMPNS`` (Linux): the kernel stamps each datagram as it arrives, so a receiver that
+#: was busy or stopped still sees when a frame came.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+_TIMESTAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+
+def _kernel_timestamp(ancillary: list) -> float:
+    """The arrival time (s since the epoch) from ``SO_TIMESTAMPNS`` data, else now."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
+            return seconds + nanoseconds * 1e-9
+    return time.time()
 
 
 def bus_root() -> Path:
@@ -175,6 +191,10 @@ class IpcBus(can.BusABC):
             ) from exc
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            except OSError:  # not Linux: frames are stamped when read
+                pass
             sock.bind(("127.0.0.1", 0))
             sock.setblocking(False)
             self._port = sock.getsockname()[1]
@@ -245,7 +265,7 @@ class IpcBus(can.BusABC):
         if self._closed:
             raise can.CanOperationError(f"the ipc CAN bus {self.channel!r} is shut down")
         try:
-            packet = self._sock.recv(128)
+            packet, ancillary, _, _ = self._sock.recvmsg(128, _TIMESTAMP_SPACE)
         except BlockingIOError:
             try:
                 ready, _, _ = select.select([self._sock], [], [], timeout)
@@ -257,13 +277,13 @@ class IpcBus(can.BusABC):
             if not ready:
                 return None, False
             try:
-                packet = self._sock.recv(128)
+                packet, ancillary, _, _ = self._sock.recvmsg(128, _TIMESTAMP_SPACE)
             except BlockingIOError:
                 return None, False
         except OSError as exc:
             raise can.CanOperationError(
                 f"receiving on the ipc CAN bus {self.channel!r} failed: {exc}") from exc
-        stamp = time.time()
+        stamp = _kernel_timestamp(ancillary)
         if len(packet) < _HEADER.size:
             return None, False
         arbitration_id, flags, dlc, length = _HEADER.unpack_from(packet)

@@ -201,8 +201,12 @@ class NodeProcess:
         conn = self._conn
         if conn is None:
             raise NodeProcessError("the node process is not running")
-        with self._send_lock:
-            conn.send(message)
+        try:
+            with self._send_lock:
+                conn.send(message)
+        except OSError as exc:
+            raise NodeProcessError(f"the simulated node (pid {self.pid}) is gone: "
+                                   f"{self.exit_reason or exc}") from exc
 
     def _serve(self) -> None:
         """The link thread: apply the node's stage operations, answer calls, push stage state."""
@@ -220,7 +224,7 @@ class NodeProcess:
                 if self._link is not None and time.monotonic() >= next_push:
                     next_push = time.monotonic() + period
                     self._send(("state", self._stage_state()))
-            except (EOFError, OSError):
+            except (EOFError, OSError, NodeProcessError):
                 break
         with self._reply_cond:
             self.exit_reason = self.exit_reason or "the node process closed its link"
@@ -270,7 +274,7 @@ class NodeProcess:
         """Read attribute ``name`` of the node (one of :data:`REMOTE_ATTRIBUTES`)."""
         if name not in REMOTE_ATTRIBUTES:
             raise ValueError(f"name must be one of {sorted(REMOTE_ATTRIBUTES)}, got {name!r}")
-        if self._stopping and self.final_state is not None and name in self.final_state:
+        if self.final_state is not None and name in self.final_state:  # the node has exited
             return self.final_state[name]
         return self._call("__get__", (name,), {}, timeout_s)
 
