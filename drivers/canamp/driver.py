@@ -386,6 +386,17 @@ class CanAmplifier(Amplifier):
         if event is not None:
             raise FaultError(f"CAN amplifier node {self.node_id}: {event.message}")
 
+    def fault_pending(self) -> bool:
+        """Whether a fault ended the run: the per-tick safety check of a control loop (one
+        attribute read, no lock; a node's fault flag trips the driver as its status frame
+        arrives, so this sees it too).
+
+        Example::
+
+            >>> # amp.fault_pending()  -> False while the run is healthy
+        """
+        return self._fault_event is not None
+
     def status(self) -> AmplifierStatus:
         """The latest status of every channel; never raises. ``extra`` holds ``node_id``,
         ``status_age_s`` (per channel), ``limit_active``, ``bus_errors``, ``error_passive``,

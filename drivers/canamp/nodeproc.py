@@ -469,6 +469,24 @@ class RemoteStage:
         }
 
 
+def _own_scheduling() -> None:
+    """Schedule the node as hardware of its own. A child inherits its parent's policy and CPUs: a
+    node started by the real-time worker would run ``SCHED_FIFO`` at the worker's priority on the
+    worker's CPUs, where a tick loop that spins would starve it (equal FIFO priorities do not
+    share a CPU). So: one priority below the parent's real-time one (other load still cannot
+    starve it), and every CPU of the machine."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            priority = os.sched_getparam(0).sched_priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, priority - 1)))
+    except (OSError, AttributeError):
+        pass
+    try:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (OSError, AttributeError, ValueError):
+        pass
+
+
 def _serve_node(conn: Connection) -> int:
     """The node process: build the node from the parent's config, then serve the link."""
     from drivers.canamp.simnode import DEFAULT_WATCHDOG_S, SimAmplifierNode
@@ -563,6 +581,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.link_fd is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the rig's, not the amplifier's
+        _own_scheduling()
         conn = Connection(args.link_fd)
         try:
             return _serve_node(conn)

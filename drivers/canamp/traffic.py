@@ -19,6 +19,7 @@ Example::
 from __future__ import annotations
 
 import copy
+import queue
 import threading
 import time
 from collections import Counter
@@ -53,6 +54,10 @@ def log_path_next_to(path: str | Path, fmt: str = "blf") -> Path:
 class TrafficLog(can.Listener):
     """A BLF or ASC file written by python-can's writer, safe to feed from several threads.
 
+    :meth:`on_message_received` only queues the frame: a thread of the log's own writes it, so
+    that a slow disk (or BLF's compression) never delays the supervision thread that feeds the
+    log, and with it the host heartbeat. :meth:`stop` writes what is queued and closes the file.
+
     Example::
 
         >>> # log = TrafficLog("run.can.blf"); bus_listener(log); ...; log.stop()
@@ -71,8 +76,12 @@ class TrafficLog(can.Listener):
         self._writer = FORMATS[fmt](self.path)
         self._lock = threading.Lock()
         self._stopped = False
+        self._queue: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
         self.frames = 0
         self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._write, name="canamp-traffic-log",
+                                        daemon=True)
+        self._thread.start()
 
     @classmethod
     def next_to(cls, path: str | Path, fmt: str = "blf") -> TrafficLog:
@@ -80,29 +89,43 @@ class TrafficLog(can.Listener):
         return cls(log_path_next_to(path, fmt), fmt)
 
     def on_message_received(self, msg: can.Message) -> None:
-        """Write ``msg``. Never raises: a writer that fails stops the log and keeps the error in
-        :attr:`error`, so that logging cannot stop the supervision that feeds it."""
-        number = channel2int(msg.channel)
-        if msg.channel is not None and (number is None or not 0 <= number < 0xFFFF):
-            msg = copy.copy(msg)  # a channel name the writer cannot store as a number
-            msg.channel = None
-        with self._lock:
-            if self._stopped:
-                return
+        """Queue ``msg`` for writing. Never raises nor blocks: a writer that fails stops the log
+        and keeps the error in :attr:`error`, so that logging cannot stop the supervision that
+        feeds it."""
+        if not self._stopped:
+            self._queue.put(msg)
+
+    def _write(self) -> None:
+        writer = self._writer
+        while True:
+            msg = self._queue.get()
+            if msg is None:
+                break
+            if self.error is not None:
+                continue
+            number = channel2int(msg.channel)
+            if msg.channel is not None and (number is None or not 0 <= number < 0xFFFF):
+                msg = copy.copy(msg)  # a channel name the writer cannot store as a number
+                msg.channel = None
             try:
-                self._writer.on_message_received(msg)
+                writer.on_message_received(msg)
             except Exception as exc:  # any writer failure ends the log, never the run
                 self.error = exc
-                self._stopped = True
-                return
+                continue
             self.frames += 1
+        try:
+            writer.stop()
+        except Exception as exc:  # a file that cannot be closed: keep the error, go on
+            self.error = self.error or exc
 
     def stop(self) -> None:
+        """Write what is queued, then close the file (idempotent)."""
         with self._lock:
             if self._stopped:
                 return
             self._stopped = True
-            self._writer.stop()
+            self._queue.put(None)
+        self._thread.join()
 
 
 class FrameRecorder:
