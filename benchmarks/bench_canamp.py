@@ -1,6 +1,19 @@
-"""Benchmark of drivers.canamp on python-can's virtual bus, and the protocol's bus-load budget.
+"""Benchmark of drivers.canamp: paced CAN-rig runs (issue 13), the driver on python-can's virtual
+bus, and the protocol's bus-load budget.
 
-Measures, in this run:
+Paced runs (``--runs N --duration S``; default 20 runs of 5 s, the issue's target): the beam rig
+with ``[amplifier] backend = "canamp"``, the simulated node and a BLF traffic log, each run as
+``labrig acquire beam --paced --excite act2:sine:20:80`` does it (a fresh rig, an Experiment with
+the default live sink, ``live = "save"``). Two arrangements, measured in the same run:
+- anchor, today's (before issue 13): the node a thread of the host process on python-can's
+  ``virtual`` bus, the driver's supervision and the paced loop in the host process
+  (``engine = "inprocess"``), registered here as the backend ``canamp-inprocess``;
+- the real-time engine: the node in a process of its own on the ``ipc`` bus, the driver and the
+  loop in the real-time worker (``engine = "auto"``).
+It counts false trips (every trip here is false: nothing injects a fault) and, from each run's BLF
+log, the host heartbeat intervals (period 50 ms; the node's watchdog fires at 250 ms).
+
+Then, in this run:
 - anchor: raw frames per second between two python-can virtual buses (send + recv, no decoding);
 - command round trips per second (command frame + ack, through the simulated node);
 - status frames per second the node sends and the driver receives and decodes when the node runs
@@ -9,19 +22,33 @@ Measures, in this run:
 and computes the bus load the protocol needs for 25 channels at its 20 ms status period against the
 1 Mbit/s classic-CAN budget (frame lengths with worst-case bit stuffing, Davis et al. 2007).
 
-Run: ``python benchmarks/bench_canamp.py``.
+Run: ``python benchmarks/bench_canamp.py`` (``--runs 0`` skips the paced runs, ``--runs 3
+--duration 2`` for a short look).
 """
 
 from __future__ import annotations
 
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import uuid
+from pathlib import Path
+from typing import Any
 
 import can
+import numpy as np
 
+from drivers import registry
 from drivers.canamp import CanAmplifier, SimAmplifierNode
-from drivers.canamp.protocol import Protocol, bus_load, frame_bits
+from drivers.canamp.protocol import Protocol, bus_load, decode_any, frame_bits
+
+BEAM = Path(__file__).resolve().parents[1] / "calibrations" / "beam.toml"
+HEARTBEAT_PERIOD_S = 0.05
 
 DURATION_S = 2.0
 CHANNELS = 25
@@ -137,7 +164,137 @@ def decode_us_per_frame(count: int = 20000) -> float:
     return (time.perf_counter() - start) / count * 1e6
 
 
+# -- paced rig runs ----------------------------------------------------------------------------
+
+
+class InProcessCanamp:
+    """Backend ``canamp-inprocess``: today's arrangement, for the anchor. The simulated node is a
+    thread of the process that opens the amplifier, on python-can's virtual bus, driving the
+    simulated DAQ's power stage directly."""
+
+    @staticmethod
+    def open_amplifier(settings: dict, **context: Any) -> CanAmplifier:
+        channel = settings["channel"]
+        stage = getattr(context.get("daq"), "power_stage", None)
+        node = SimAmplifierNode(channel, interface="virtual", power_stage=stage).start()
+        amp = CanAmplifier.open(interface="virtual", channel=channel,
+                                channels=list(context["channels"]),
+                                gain_v_per_v=context["gains_v_per_v"],
+                                limits_v=context["limits_v"], on_fault=context.get("on_fault"),
+                                sim_node=node)
+        amp.log_format = "blf"
+        if context.get("run_path") is not None:
+            amp.log_traffic(context["run_path"], "blf")
+        return amp
+
+
+def can_calibration(folder: Path, arrangement: str) -> Path:
+    """The beam calibration with the CAN amplifier of ``arrangement`` ("inprocess"/"worker")."""
+    channel = f"bench-rig-{uuid.uuid4().hex[:8]}"
+    if arrangement == "inprocess":
+        table = (f'[amplifier]\nbackend = "canamp-inprocess"\n\n[amplifier.canamp-inprocess]\n'
+                 f'channel = "{channel}"\n')
+    else:
+        table = ('[amplifier]\nbackend = "canamp"\n\n[amplifier.canamp]\ninterface = "ipc"\n'
+                 f'channel = "{channel}"\nsimulate_node = true\nlog = "blf"\n')
+    text, count = re.subn(r'\[amplifier\]\n(?:#.*\n)*backend = "sim"\n', table, BEAM.read_text())
+    if count != 1:
+        raise RuntimeError(f"{BEAM}: no [amplifier] backend = \"sim\" table to replace")
+    path = folder / f"beam-{arrangement}.toml"
+    path.write_text(text)
+    return path
+
+
+def heartbeat_intervals_s(blf: Path) -> np.ndarray:
+    """Intervals between the host heartbeats (sent frames, id 0x681) in a BLF log, s."""
+    times = [m.timestamp for m in can.LogReader(blf)
+             if not m.is_error_frame and (f := decode_any(m)) is not None
+             and f.name == "HostHeartbeat"]
+    return np.diff(np.sort(times))
+
+
+#: A fresh interpreter per run, as ``labrig acquire`` from a shell: what the first run of a
+#: process imports and initialises (the live sink's Rerun) is part of every run.
+LAUNCH = """
+import sys
+sys.path.insert(0, {bench!r})
+from drivers import registry
+import bench_canamp
+registry.register("canamp-inprocess", bench_canamp.InProcessCanamp)
+from labrig.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def paced_runs(arrangement: str, runs: int, duration_s: float, folder: Path) -> dict:
+    """``runs`` times ``labrig acquire CAL --duration S --paced --excite act2:sine:20:80`` (default
+    live sink), each in a fresh process; trips and host heartbeat intervals from the BLF logs."""
+    calibration = can_calibration(folder, arrangement)
+    env = dict(os.environ, LABRIG_ENGINE="inprocess" if arrangement == "inprocess" else "auto")
+    code = LAUNCH.format(bench=str(Path(__file__).resolve().parent))
+    trips: list[str] = []
+    gaps: list[np.ndarray] = []
+    first_second: list[int] = []
+    start = time.perf_counter()
+    for k in range(runs):
+        out = folder / f"runs-{arrangement}-{k}"
+        done = subprocess.run(
+            [sys.executable, "-c", code, "acquire", str(calibration), "--duration",
+             str(duration_s), "--paced", "--excite", "act2:sine:20:80", "--quiet", "--out",
+             str(out)], env=env, capture_output=True, text=True, timeout=120 + 5 * duration_s)
+        if done.returncode != 0:  # every trip is a false one: nothing injects a fault
+            lines = (done.stderr or done.stdout or "no output").strip().splitlines()
+            trips.append(lines[-1][:120] if lines else f"exit {done.returncode}")
+        for blf in out.glob("*/*.can.blf"):
+            intervals = heartbeat_intervals_s(blf)
+            gaps.append(intervals)
+            first_second.append(int(np.sum(np.cumsum(intervals) < 1.0)) + 1)
+    elapsed = time.perf_counter() - start
+    intervals = np.concatenate(gaps) if gaps else np.array([])
+    return {"runs": runs, "trips": trips, "intervals_s": intervals, "elapsed_s": elapsed,
+            "first_second": first_second, "load": os.getloadavg()}
+
+
+def print_paced(name: str, result: dict) -> None:
+    g = result["intervals_s"] * 1e3
+    print(f"  {name}: {len(result['trips'])} false trips in {result['runs']} runs "
+          f"({result['elapsed_s']:.0f} s, load {result['load'][0]:.1f} {result['load'][1]:.1f})")
+    if g.size:
+        print(f"    host heartbeat intervals (BLF, {g.size}): mean {g.mean():.1f} ms, p50 "
+              f"{np.percentile(g, 50):.1f}, p99 {np.percentile(g, 99):.1f}, max {g.max():.1f} "
+              f"(period {HEARTBEAT_PERIOD_S * 1e3:.0f} ms); over 100 ms: {int(np.sum(g > 100))}"
+              f", over 250 ms: {int(np.sum(g > 250))}")
+        if result["first_second"]:
+            print(f"    host heartbeats in a run's first second: min "
+                  f"{min(result['first_second'])}, median "
+                  f"{int(np.median(result['first_second']))} (20 expected)")
+    for message in sorted(set(result["trips"]))[:4]:
+        print(f"    trip: {message} (x{result['trips'].count(message)})")
+
+
+def bench_paced(runs: int, duration_s: float) -> None:
+    registry.register("canamp-inprocess", InProcessCanamp)
+    print(f"paced CAN-rig runs: {runs} x {duration_s:g} s, beam 5 kHz, default live sink "
+          f"(load {os.getloadavg()[0]:.1f})")
+    with tempfile.TemporaryDirectory(prefix="bench-canamp-") as tmp:
+        anchor = paced_runs("inprocess", runs, duration_s, Path(tmp))
+        print_paced("anchor, today's in-process arrangement (virtual bus, node thread)", anchor)
+        new = paced_runs("worker", runs, duration_s, Path(tmp))
+        print_paced("real-time engine (worker + node process on the ipc bus)", new)
+    a, n = anchor["intervals_s"], new["intervals_s"]
+    if a.size and n.size:
+        print(f"  ratio of worst heartbeat interval, engine / anchor: {n.max() / a.max():.3f}; "
+              f"false-trip rate {len(new['trips'])}/{runs} against {len(anchor['trips'])}/{runs}")
+    print()
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20, help="paced runs per arrangement")
+    parser.add_argument("--duration", type=float, default=5.0, help="seconds per run")
+    args = parser.parse_args()
+    if args.runs > 0:
+        bench_paced(args.runs, args.duration)
     anchor = raw_virtual_frames_per_s(DURATION_S)
     round_trips = command_round_trips_per_s(DURATION_S)
     node_fps, driver_fps = status_stream_frames_per_s(DURATION_S)
