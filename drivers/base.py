@@ -15,6 +15,8 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -105,6 +107,12 @@ class AnalogInput(ABC):
     def clear_over_range(self) -> None:
         """Reset the over-range flags."""
 
+    def over_range_seen(self) -> bool:
+        """Whether any channel clipped since the last :meth:`clear_over_range`: the per-tick
+        safety check of a control loop. Backends override it with something cheaper than
+        :attr:`over_range` (which returns a new array)."""
+        return bool(np.any(self.over_range))
+
 
 class AnalogOutput(ABC):
     """Analog output channels updated on the DAQ's clock, in volts at the terminals."""
@@ -181,6 +189,11 @@ class Amplifier(ABC):
     def status(self) -> AmplifierStatus:
         """The latest status of every channel."""
 
+    def fault_pending(self) -> bool:
+        """Whether a channel reports a fault: the per-tick safety check of a control loop. The
+        default asks :meth:`status`; backends override it with something cheaper."""
+        return not self.status().ok
+
     def close(self) -> None:
         """Release the device; the default disables the outputs."""
         self.disable()
@@ -211,6 +224,12 @@ class Daq(ABC):
         """Samples that missed their clock tick since ``start`` (paced and single-point modes)."""
         return 0
 
+    @property
+    def clock_start_s(self) -> float | None:
+        """The instant of tick 0 on ``time.perf_counter``'s clock (s), when the backend knows it
+        (the simulator does); ``None`` lets the loop take the instant :meth:`start` returned."""
+        return None
+
     def close(self) -> None:
         """Release the device; the default stops it."""
         self.stop()
@@ -220,3 +239,53 @@ class Daq(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# -- optional capabilities ---------------------------------------------------------------------
+# A backend offers these by having the members; the rig and ``labrig show`` ask with isinstance()
+# instead of probing attributes or importing a backend.
+
+
+@runtime_checkable
+class TrafficLogging(Protocol):
+    """An amplifier that can log its bus traffic next to a run file (``drivers.canamp``).
+
+    ``log_format`` is the format its settings ask for (``"blf"``, ``"asc"``) or ``None``;
+    :meth:`log_traffic` starts a log and returns its path, :meth:`stop_traffic_log` ends it, and
+    ``last_traffic_log`` describes the last one (``path``, ``frames``, ``error``).
+
+    Example:
+        >>> from drivers.sim.amplifier import SimAmplifier
+        >>> issubclass(SimAmplifier, TrafficLogging)
+        False
+    """
+
+    log_format: str | None
+    last_traffic_log: Any
+
+    def log_traffic(self, next_to: str | Path, fmt: str = "blf") -> Path:
+        """Start logging the bus next to the file ``next_to``; returns the log's path."""
+
+    def stop_traffic_log(self) -> Path | None:
+        """Stop the log; returns its path (``None`` without one)."""
+
+
+@runtime_checkable
+class ShowsLogs(Protocol):
+    """A backend (module) with its own summary of the logs it writes next to run files, printed
+    by ``labrig show`` (``drivers.canamp`` summarises a CAN traffic log).
+
+    ``is_log(path)`` says whether a file is one of its logs; ``log_summary(path, settings)``
+    returns the text (``settings``: the backend's table of the run's calibration).
+
+    Example:
+        >>> import drivers.sim
+        >>> isinstance(drivers.sim, ShowsLogs)
+        False
+    """
+
+    def is_log(self, path: Path) -> bool:
+        """Whether ``path`` is a log this backend writes."""
+
+    def log_summary(self, path: Path, settings: dict) -> str:
+        """A summary of the log at ``path``."""

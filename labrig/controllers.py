@@ -10,15 +10,21 @@ transfer): while off, a stable controller keeps tracking the measurements (its s
 with the output not applied), an unstable one is held at rest and starts from ``x = 0``; on
 :meth:`~StateSpaceController.switch_on` the applied output is blended from 0 to the controller's
 output over ``ramp_s`` seconds, so the actuators never see a step.
+
+Controllers are picklable: the real-time worker (:mod:`labrig.realtime`) receives them before a
+run starts. A pickled :class:`StateSpaceController` carries its matrices and state, not the
+``control.StateSpace`` it was built from, so the worker does not import ``control``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-import control
 import numpy as np
+
+if TYPE_CHECKING:
+    import control
 
 DEFAULT_RAMP_S = 0.05
 
@@ -52,6 +58,7 @@ class StateSpaceController:
     starts on; call :meth:`switch_off` first for a later bumpless :meth:`switch_on`.
 
     Example:
+        >>> import control
         >>> k = control.ss([[0.5]], [[1.0]], [[-2.0]], [[-1.0]], 1e-3,
         ...                inputs=["sensor"], outputs=["act1"])
         >>> ctl = StateSpaceController(k, ramp_s=0.0)
@@ -61,6 +68,8 @@ class StateSpaceController:
 
     def __init__(self, sys: control.StateSpace, *, ramp_s: float = DEFAULT_RAMP_S,
                  track_when_off: bool | None = None):
+        import control
+
         if not isinstance(sys, control.StateSpace):
             raise TypeError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
         if not sys.dt or sys.dt is True:
@@ -85,21 +94,40 @@ class StateSpaceController:
         ]))
         self._z = np.zeros(n + m)
         self._w = np.zeros(n + p)
-        self._x = self._z[:n]
-        self._y = self._z[n:]
-        self._x_next = self._w[:n]
-        self._u = self._w[n:]
+        self._views()
         self._blended = np.zeros(p)
         self._zero = np.zeros(p)
         self.enabled = True
         self._weight = 1.0
         self._weight_step = 0.0
 
+    def _views(self) -> None:
+        n = self.order
+        self._x = self._z[:n]
+        self._y = self._z[n:]
+        self._x_next = self._w[:n]
+        self._u = self._w[n:]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The state vectors are views of _z and _w (pickling would copy them apart), and the
+        # control.StateSpace stays behind so that a worker unpickling this needs numpy only.
+        state = self.__dict__.copy()
+        for name in ("_x", "_y", "_x_next", "_u", "sys"):
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.sys = None
+        self._views()
+
     @classmethod
     def from_continuous(cls, sys: control.StateSpace, sample_rate_hz: float,
                         method: str = "tustin", **kwargs: object) -> StateSpaceController:
         """Discretise a continuous controller at ``sample_rate_hz`` (``control.c2d`` with
         ``method``) and wrap it. Example: ``StateSpaceController.from_continuous(k, 5000.0)``."""
+        import control
+
         if not sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz must be positive, got {sample_rate_hz!r}")
         return cls(control.c2d(sys, 1.0 / sample_rate_hz, method), **kwargs)

@@ -1,77 +1,49 @@
 """The single-point control loop: read one sample -> controller -> write one sample, per tick.
 
 ``run_loop(rig, controller, duration_s)`` runs the DAQ in hardware-timed single-point mode (on the
-simulator: as fast as possible, or ``paced=True`` to the wall clock). Each iteration reads every
-sensor (in the sensors' units), feeds the controller the sensors it names, adds its outputs to the
+simulator: as fast as possible, or ``paced=True`` to the wall clock). Each tick reads every sensor
+(in the sensors' units), feeds the controller the sensors it names, adds its outputs to the
 open-loop ``excitation`` of the actuators it names, clamps the command to the calibration's limits
-(counted, reported as ``"clamp"`` events) and writes it. The command computed from sample ``k``
-reaches the patches at tick ``k + 1``: one sample of latency, which a design must include.
+(the rig's :class:`~labrig.realtime.ticks.Scaling`; counted, reported as ``"clamp"`` events) and
+writes it. The command computed from sample ``k`` reaches the patches at tick ``k + 1``: one sample
+of latency, which a design must include.
+
+Where the ticks run: a paced or hardware-timed loop runs in the rig's real-time worker process
+(:mod:`labrig.realtime`), which checks safety (sensor over-range, amplifier fault) after every
+tick and measures every tick's lateness; the blocks reach the rig's sinks through a shared-memory
+ring. A fast simulator loop runs in this process, with the same tick code. A rig opened with
+``engine="inprocess"`` runs every loop here (the design before the worker).
 
 Every ``block_s`` seconds the block of readings and commands goes to the rig's sinks (streams
-``"sensors"`` and ``"actuators"``) and safety is checked (sensor over-range, amplifier fault: the
-run stops with :class:`labrig.errors.SafetyError`). On every way out (end, exception, Ctrl-C) the
-outputs are zeroed and the amplifiers disabled.
+``"sensors"`` and ``"actuators"``). On every way out (end, safety trip, exception, Ctrl-C,
+SIGTERM) the outputs are zeroed and the amplifiers disabled.
 
-Counted: ``late_samples`` (ticks the loop missed, from the DAQ) and ``overruns`` (iterations whose
-compute time, from the sample's arrival to the write, exceeded one sample period).
+Counted: ``late_samples`` (ticks the loop missed, from the DAQ), ``overruns`` (iterations whose
+compute time, from the sample's arrival to the write, exceeded one sample period) and, for a
+paced or hardware-timed loop, the per-tick ``lateness`` (:class:`~labrig.realtime.ticks.Lateness`,
+stored in the run file).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from drivers.base import TimingMode
 from labrig.controllers import Controller
+from labrig.realtime.ticks import LoopPlan, TickLoop, Tripped, lateness_stats, mask_counts
+from labrig.rig import Acquisition
 
 if TYPE_CHECKING:
     from labrig.rig import Rig
 
 DEFAULT_BLOCK_S = 0.01
-SCALAR_CHANNELS = 8
 
-
-@dataclass
-class LoopResult:
-    """What a loop run returned. ``sensors`` ``(n, sensors)`` in the sensors' units; ``actuators``
-    ``(n, actuators)``: the command (V at the patches, after clamping) computed at tick ``k``."""
-
-    sample_rate_hz: float
-    t0_s: float
-    sensors: np.ndarray
-    actuators: np.ndarray
-    sensor_names: tuple[str, ...]
-    actuator_names: tuple[str, ...]
-    sensor_units: tuple[str, ...]
-    late_samples: int = 0
-    overruns: int = 0
-    clamped: dict[str, int] = field(default_factory=dict)
-    compute_us_mean: float = 0.0
-    compute_us_max: float = 0.0
-    switch_on_s: float | None = None
-    streams: tuple[str, str] = ("sensors", "actuators")
-
-    @property
-    def n_samples(self) -> int:
-        """Number of iterations run."""
-        return self.sensors.shape[0]
-
-    @property
-    def t_s(self) -> np.ndarray:
-        """Sample times on the rig's clock (s), shape ``(n,)``."""
-        return self.t0_s + np.arange(self.n_samples) / self.sample_rate_hz
-
-    def sensor(self, name: str) -> np.ndarray:
-        """One sensor's samples, shape ``(n,)``."""
-        return self.sensors[:, self.sensor_names.index(name)]
-
-    def actuator(self, name: str) -> np.ndarray:
-        """One actuator's commands, shape ``(n,)``."""
-        return self.actuators[:, self.actuator_names.index(name)]
+#: The result of a loop: the same type as an acquisition's.
+LoopResult = Acquisition
 
 
 def run_loop(
@@ -87,25 +59,60 @@ def run_loop(
     block_s: float = DEFAULT_BLOCK_S,
     progress: Callable[[int, int], None] | None = None,
     streams: tuple[str, str] = ("sensors", "actuators"),
-) -> LoopResult:
+    on_start: Callable[[Any], None] | None = None,
+) -> Acquisition:
     """Run ``controller`` on ``rig`` for ``duration_s`` seconds (or ``n_samples`` ticks).
 
-    ``sample_rate_hz`` defaults to the rig's rate and must match a discrete controller's ``dt``.
-    ``excitation``: open-loop patch voltages added to the commands (``{actuator: (n,) array}`` or
-    ``(n, actuators)``). ``switch_on_s``: when the controller is switched on (bumpless; ``None``
-    keeps it off, ``0`` runs it from the first tick); it is reset to rest at the start and switched
-    off before that. ``controller`` may be ``None`` for an open-loop single-point run.
+    Parameters
+    ----------
+    rig : Rig
+        The opened rig.
+    controller : Controller or None
+        ``None`` for an open-loop single-point run. It must be picklable when the loop runs in
+        the worker (:class:`labrig.controllers.StateSpaceController` is).
+    duration_s : float, optional
+        Seconds of ticks (or give ``n_samples``).
+    sample_rate_hz : float, optional
+        Defaults to the rig's rate; must match a discrete controller's ``dt``.
+    paced : bool
+        Follow the wall clock on the simulator (hardware always does).
+    excitation : dict or array, optional
+        Open-loop patch voltages added to the commands (``{actuator: (n,) array}`` or
+        ``(n, actuators)``).
+    switch_on_s : float or None
+        When the controller is switched on (bumpless; ``None`` keeps it off, ``0`` runs it from
+        the first tick); it is reset to rest at the start and switched off before that.
+    block_s : float
+        Seconds per block sent to the sinks (and between the worker's command checks).
+    progress : callable, optional
+        ``progress(done, total)`` after each block.
+    on_start : callable, optional
+        Called with the :class:`labrig.realtime.host.WorkerRun` once a worker loop started
+        (commands at ticks: ``switch``, ``excite``, ``stop``); not called in-process.
 
-    Example:
-        >>> import control
-        >>> from labrig.rig import Rig
-        >>> from labrig.controllers import StateSpaceController
-        >>> k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000,
-        ...                          inputs=["sensor"], outputs=["act1"]))
-        >>> with Rig.open("beam") as rig:
-        ...     res = run_loop(rig, k, 0.02, excitation={"act2": np.full(100, 20.0)})
-        >>> res.n_samples, res.late_samples
-        (100, 0)
+    Returns
+    -------
+    Acquisition
+        (``LoopResult``) the readings, the commands, the counts and the lateness.
+
+    Raises
+    ------
+    ValueError
+        A bad argument or a controller whose rate or channel names do not fit the rig.
+    labrig.errors.SafetyError
+        A sensor over-range or an amplifier fault stopped the run.
+
+    Examples
+    --------
+    >>> import control
+    >>> from labrig.rig import Rig
+    >>> from labrig.controllers import StateSpaceController
+    >>> k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000,
+    ...                          inputs=["sensor"], outputs=["act1"]))
+    >>> with Rig.open("beam") as rig:
+    ...     res = run_loop(rig, k, 0.02, excitation={"act2": np.full(100, 20.0)})
+    >>> res.n_samples, res.late_samples
+    (100, 0)
     """
     rate = float(sample_rate_hz or rig.sample_rate_hz)
     if n_samples is None:
@@ -114,6 +121,7 @@ def run_loop(
         n_samples = int(round(duration_s * rate))
     if n_samples <= 0:
         raise ValueError(f"n_samples must be positive, got {n_samples}")
+    sens_idx = act_idx = None
     if controller is not None:
         dt = getattr(controller, "dt_s", None)
         if dt is not None and abs(dt * rate - 1.0) > 1e-9:
@@ -125,122 +133,115 @@ def run_loop(
             if unknown:
                 raise ValueError(f"controller: {kind} {unknown} are not channels of rig "
                                  f"{rig.name!r} ({', '.join(known)})")
-    excite = rig.excitation_array(excitation, n_samples)
-    n_s, n_a = len(rig.sensors), len(rig.actuators)
-    sensors = np.empty((n_samples, n_s))
-    commands = np.empty((n_samples, n_a))
-    block = max(1, min(n_samples, int(round(block_s * rate))))
-    switch_k = None if switch_on_s is None else int(round(switch_on_s * rate))
-
-    if controller is not None:
         sens_idx = np.array([rig.sensors.index(n) for n in controller.inputs], dtype=int)
         act_idx = np.array([rig.actuators.index(n) for n in controller.outputs], dtype=int)
-        sens_all = np.array_equal(sens_idx, np.arange(n_s))
-        act_all = np.array_equal(act_idx, np.arange(n_a))
-        y_ctl = np.zeros(len(sens_idx))
-        controller.reset()
-        if switch_k is None or switch_k > 0:
-            controller.switch_off()
-    inv_vpu = 1.0 / rig.sensor_volts_per_unit
-    inv_gain = 1.0 / rig.gains_v_per_v
-    low = np.ascontiguousarray(rig.limits_v[:, 0])
-    high = np.ascontiguousarray(rig.limits_v[:, 1])
-    daq_cmd = np.zeros(n_a)
-    few = n_a <= SCALAR_CHANNELS  # plain float clamping beats numpy calls on tiny arrays
-    low_list, high_list = low.tolist(), high.tolist()
-    open_loop_zero = excitation is None
-    clamp_counts = np.zeros(n_a, dtype=np.int64)
-    block_clamps = np.zeros(n_a, dtype=np.int64)
-
+    excite = None if excitation is None else rig.excitation_array(excitation, n_samples)
+    block = max(1, min(n_samples, int(round(block_s * rate))))
+    switch_k = None if switch_on_s is None else int(round(switch_on_s * rate))
+    on_worker = rig.uses_worker(paced)
+    plan = LoopPlan(n_samples, rate, block, controller, excite, switch_k, sens_idx, act_idx,
+                    measure_lateness=paced or rig.backend != "sim" or on_worker)
     t0 = rig.time_s
     stream_names = rig.open_streams(rate, t0, streams)
-    compute_total = 0.0
-    compute_max = 0.0
-    overruns = 0
-    period = 1.0 / rate
-    perf = time.perf_counter
-    reader, writer = rig.start(TimingMode.SINGLE_POINT, rate, paced=paced)
-    done = 0
-    k_block = 0
-    try:
-        read, write = reader.read_sample, writer.write_sample
-        for k in range(n_samples):
-            if k == switch_k and controller is not None:
-                controller.switch_on()
-                rig.event("controller_on", "controller switched on (bumpless)", t0 + k / rate)
-            raw = read()
-            started = perf()
-            y = sensors[k]
-            np.multiply(raw, inv_vpu, out=y)
-            c = commands[k]
-            if controller is None:
-                c[:] = excite[k]
-            else:
-                if sens_all:
-                    u = controller.step(y)
-                else:
-                    np.take(y, sens_idx, out=y_ctl)
-                    u = controller.step(y_ctl)
-                if act_all:
-                    if open_loop_zero:
-                        c[:] = u
-                    else:
-                        np.add(excite[k], u, out=c)
-                else:
-                    c[:] = excite[k]
-                    c[act_idx] += u
-            if few:
-                wanted = c.tolist()
-                kept = [lo if v < lo else hi if v > hi else v
-                        for v, lo, hi in zip(wanted, low_list, high_list, strict=True)]
-                if kept != wanted:
-                    c[:] = kept
-                    block_clamps += c != np.array(wanted)
-            else:
-                wanted = c.tolist()
-                np.minimum(c, high, out=c)
-                np.maximum(c, low, out=c)
-                if c.tolist() != wanted:
-                    block_clamps += c != np.array(wanted)
-            np.multiply(c, inv_gain, out=daq_cmd)
-            write(daq_cmd)
-            spent = perf() - started
-            compute_total += spent
-            if spent > compute_max:
-                compute_max = spent
-            if spent > period:
-                overruns += 1
-            done = k + 1
-            if done - k_block == block or done == n_samples:
-                rig.time_s = t0 + done / rate
-                t_block = t0 + k_block / rate
-                rig.write_streams(stream_names, sensors[k_block:done], commands[k_block:done])
-                k_block = done
-                if block_clamps.any():
-                    rig.report_clamps(block_clamps, t_block)
-                    clamp_counts += block_clamps
-                    block_clamps[:] = 0
-                rig.check_safety(reader, rig.time_s)
-                if progress is not None:
-                    progress(done, n_samples)
-        late = int(rig.daq.late_samples)
-    finally:
-        rig.time_s = t0 + done / rate
-        try:
-            rig.safe_stop()
-        finally:
-            if k_block < done:  # the samples of an interrupted block still reach the sinks
-                rig.write_streams(stream_names, sensors[k_block:done], commands[k_block:done])
-        if controller is not None:
-            controller.switch_off()
+    if on_worker:
+        return _on_worker(rig, plan, paced, t0, stream_names, progress, on_start)
+    return _in_process(rig, plan, paced, t0, stream_names, progress)
+
+
+def _finish(rig: Rig, plan: LoopPlan, t0: float, sensors: np.ndarray, commands: np.ndarray,
+            late: int, overruns: int, compute_total_s: float, compute_max_s: float,
+            masks: np.ndarray, lateness: np.ndarray | None, streams: tuple[str, str],
+            worker: dict[str, Any] | None) -> Acquisition:
+    rate = plan.sample_rate_hz
     if late:
         rig.event("late_samples", f"{late} ticks were missed by the loop", rig.time_s)
     if overruns:
         rig.event("overruns", f"{overruns} iterations took longer than one sample period",
                   rig.time_s)
-    return LoopResult(
+    stats = None
+    if lateness is not None:
+        stats = lateness_stats(lateness, 1.0 / rate)
+        rig.record_timing(streams[0], stats, worker)
+    n = max(1, sensors.shape[0])
+    counts = mask_counts(masks, len(rig.actuators))
+    return Acquisition(
         rate, t0, sensors, commands, tuple(rig.sensors), tuple(rig.actuators),
-        tuple(rig.sensor_units), late, overruns,
-        {a: int(c) for a, c in zip(rig.actuators, clamp_counts, strict=True)},
-        compute_total / n_samples * 1e6, compute_max * 1e6,
-        None if switch_k is None else t0 + switch_k / rate, stream_names)
+        tuple(rig.sensor_units), {a: int(c) for a, c in zip(rig.actuators, counts, strict=True)},
+        late, streams, overruns, compute_total_s / n * 1e6, compute_max_s * 1e6,
+        None if plan.switch_k is None else t0 + plan.switch_k / rate, stats, worker, lateness)
+
+
+def _on_worker(rig: Rig, plan: LoopPlan, paced: bool, t0: float, streams: tuple[str, str],
+               progress: Callable[[int, int], None] | None,
+               on_start: Callable[[Any], None] | None) -> Acquisition:
+    sensors, commands, lateness, masks, info = rig.run_on_worker(
+        {"kind": "loop", "plan": plan, "paced": paced, "block": plan.block},
+        plan.n_samples, plan.sample_rate_hz, t0, streams, progress, on_start)
+    rig.worker_outcome(info, t0, plan.sample_rate_hz)
+    return _finish(rig, plan, t0, sensors, commands, int(info.get("late_samples", 0)),
+                   int(info.get("overruns", 0)), float(info.get("compute_total_s", 0.0)),
+                   float(info.get("compute_max_s", 0.0)), masks, lateness, streams,
+                   info["worker"])
+
+
+def _in_process(rig: Rig, plan: LoopPlan, paced: bool, t0: float, streams: tuple[str, str],
+                progress: Callable[[int, int], None] | None) -> Acquisition:
+    n_samples, rate, block = plan.n_samples, plan.sample_rate_hz, plan.block
+    n_s, n_a = len(rig.sensors), len(rig.actuators)
+    sensors = np.empty((n_samples, n_s))
+    commands = np.empty((n_samples, n_a))
+    masks = np.zeros(n_samples)
+    lateness = np.zeros(n_samples) if plan.measure_lateness else None
+    controller = plan.controller
+    if controller is not None:
+        controller.reset()
+        if plan.switch_k is None or plan.switch_k > 0:
+            controller.switch_off()
+    reader, writer = rig.start(TimingMode.SINGLE_POINT, rate, paced=paced)
+    tl = TickLoop(plan, rig.scaling, rig.safety, reader, writer, sensors, commands,
+                  lateness if lateness is not None else np.zeros(0), masks)
+    tl.start_clock(rig.daq.clock_start_s or time.perf_counter())
+    done = 0
+    k_block = 0
+    reported = 0
+    try:
+        while done < n_samples:
+            stop = min(n_samples, done + block)
+            try:
+                tl.run_block(done, stop, done)
+            except Tripped as trip:
+                done = trip.tick + 1
+                rig.time_s = t0 + done / rate
+                rig.check_safety(reader, rig.time_s)
+                rig._trip(trip.kind, trip.message, rig.time_s)
+            except BaseException:
+                done = tl.done
+                raise
+            done = stop
+            for k, kind, message in tl.stats.events[reported:]:
+                rig.event(kind, message, t0 + k / rate)
+            reported = len(tl.stats.events)
+            rig.time_s = t0 + done / rate
+            rig.write_streams(streams, sensors[k_block:done], commands[k_block:done])
+            block_masks = masks[k_block:done]
+            if block_masks.any():
+                rig.report_clamps(mask_counts(block_masks, n_a), t0 + k_block / rate)
+            k_block = done
+            rig.check_safety(reader, rig.time_s)
+            if progress is not None:
+                progress(done, n_samples)
+        late = int(rig.daq.late_samples)
+    finally:
+        rig.time_s = t0 + done / rate
+        for k, kind, message in tl.stats.events[reported:]:
+            rig.event(kind, message, t0 + k / rate)
+        try:
+            rig.safe_stop()
+        finally:
+            if k_block < done:  # the samples of an interrupted block still reach the sinks
+                rig.write_streams(streams, sensors[k_block:done], commands[k_block:done])
+        if controller is not None:
+            controller.switch_off()
+    st = tl.stats
+    return _finish(rig, plan, t0, sensors, commands, late, st.overruns, st.compute_total_s,
+                   st.compute_max_s, masks, lateness, streams, None)

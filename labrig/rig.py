@@ -21,36 +21,46 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
+import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import control
 import numpy as np
 
-from drivers import registry
-from drivers.base import ChannelSpec, DriverError, Fault, Timing, TimingMode
+from drivers.base import Amplifier, Daq, DriverError, Timing, TimingMode, TrafficLogging
 from labrig.calibration import Calibration, Sensor, find_calibration, load_calibration
 from labrig.errors import ConfigError, LabrigError, SafetyError
+from labrig.realtime.opening import (
+    FAULT_HOOK_BACKENDS,
+    channel_specs,
+    load_backend,
+    needs_plant,
+    open_drivers,
+)
+from labrig.realtime.ticks import (
+    Lateness,
+    Safety,
+    Scaling,
+    fault_names,
+    lateness_stats,
+    mask_counts,
+)
+from labrig.sink import Sink, TimingSink
+
+if TYPE_CHECKING:
+    from labrig.realtime.host import WorkerClient
 
 DEFAULT_BLOCK_S = 0.1
-#: Amplifier backends that take an ``on_fault`` hook in their context (called once, from the
-#: driver's own thread, with the event that ended the run).
-FAULT_HOOK_BACKENDS = ("canamp",)
+ENGINES = ("auto", "inprocess", "worker")
+ENGINE_ENV = "LABRIG_ENGINE"
 
-
-def fault_names(fault: Fault) -> str:
-    """The flags of a fault as words: ``"output trip + over-current"``.
-
-    Example:
-        >>> fault_names(Fault.OUTPUT_TRIP | Fault.OVER_CURRENT)
-        'output trip + over-current'
-    """
-    words = [f.name.lower().replace("_", " ").replace("over ", "over-")
-             for f in Fault if f and f in Fault(fault)]
-    return " + ".join(words) or "no fault"
+__all__ = ["Acquisition", "DEFAULT_BLOCK_S", "ENGINES", "FAULT_HOOK_BACKENDS", "Rig",
+           "fault_names", "rig_plant", "sensor_front_end"]
 
 
 def sensor_front_end(sensor: Sensor) -> control.StateSpace:
@@ -90,9 +100,19 @@ def _series_front_ends(plant: control.StateSpace, sensors: Sequence[Sensor],
 
 @dataclass
 class Acquisition:
-    """What one acquisition returned. ``sensors`` (shape ``(n, sensors)``) in the sensors' units,
-    ``actuators`` (shape ``(n, actuators)``) in volts at the patches as commanded after clamping;
-    ``t0_s`` is the rig's clock at the first sample."""
+    """What an acquisition or a control loop returned (one type for both; ``LoopResult`` in
+    :mod:`labrig.loop` is this class).
+
+    ``sensors`` (shape ``(n, sensors)``) in the sensors' units; ``actuators`` (shape
+    ``(n, actuators)``) in volts at the patches as commanded after clamping (in a loop: the
+    command computed at tick ``k``); ``t0_s`` is the rig's clock at the first sample.
+    ``late_samples``: samples the DAQ counted late; ``overruns``, ``compute_us_mean`` and
+    ``compute_us_max``: a loop's iterations longer than a period and its compute time (from the
+    sample's arrival to the write); ``switch_on_s``: when a loop's controller was switched on;
+    ``lateness``: per-tick lateness (:class:`labrig.realtime.ticks.Lateness`) of a paced or
+    hardware-timed run, else ``None``, and ``lateness_s`` the tick by tick values (s); ``worker``: the real-time worker's scheduling when the run
+    ran there, else ``None``.
+    """
 
     sample_rate_hz: float
     t0_s: float
@@ -104,6 +124,18 @@ class Acquisition:
     clamped: dict[str, int] = field(default_factory=dict)
     late_samples: int = 0
     streams: tuple[str, str] = ("sensors", "actuators")
+    overruns: int = 0
+    compute_us_mean: float = 0.0
+    compute_us_max: float = 0.0
+    switch_on_s: float | None = None
+    lateness: Lateness | None = None
+    worker: dict[str, Any] | None = None
+    lateness_s: np.ndarray | None = None
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples (ticks) run."""
+        return self.sensors.shape[0]
 
     @property
     def t_s(self) -> np.ndarray:
@@ -138,15 +170,12 @@ class Acquisition:
         return rows
 
 
-def _load_backend(name: str, cal: Calibration, key: str) -> Any:
-    try:
-        return registry.get(name)
-    except KeyError:
-        known = ", ".join(registry.available())
-        raise ConfigError(cal.path, key, f"one of the known backends ({known})", name) from None
-    except ImportError as exc:
-        raise ConfigError(cal.path, key, "a backend whose module can be imported",
-                          f"{name}: {exc}") from None
+def _matrices(plant: control.StateSpace | None) -> dict[str, Any] | None:
+    """A plant as plain matrices (what the worker's simulated DAQ takes)."""
+    if plant is None:
+        return None
+    return {"a": np.asarray(plant.A), "b": np.asarray(plant.B), "c": np.asarray(plant.C),
+            "d": np.asarray(plant.D), "dt": float(plant.dt or 0.0)}
 
 
 class Rig:
@@ -155,11 +184,13 @@ class Rig:
     ``calibration``, ``name``, ``backend`` (the DAQ backend's name), ``actuators`` and ``sensors``
     (logical names in column order), ``sensor_units``, ``sample_rate_hz`` (default rate),
     ``gains_v_per_v`` (shape ``(actuators,)``), ``limits_v`` (shape ``(actuators, 2)``, V at the
-    patches), ``sensor_volts_per_unit`` (shape ``(sensors,)``), ``plant`` (the simulated plant in
+    patches), ``sensor_volts_per_unit`` (shape ``(sensors,)``), ``scaling`` (the three as a
+    :class:`labrig.realtime.ticks.Scaling`, which also clamps), ``plant`` (the simulated plant in
     calibrated units, or ``None`` on hardware), ``daq``, ``amplifier``, ``sinks`` (a list),
-    ``time_s`` (the rig's clock: seconds of samples run since opening, or since the experiment set
-    it), ``clamped_samples`` (commands clamped so far), ``events`` (every ``(t, kind, message)``);
-    the last three, and the stream names, start again at each :meth:`begin_run`.
+    ``engine`` (where runs keep time, see :meth:`open`), ``time_s`` (the rig's clock: seconds of
+    samples run since opening, or since the experiment set it), ``clamped_samples`` (commands
+    clamped so far), ``events`` (every ``(t, kind, message)``); the last three, and the stream
+    names, start again at each :meth:`begin_run`.
 
     Example:
         >>> with Rig.open("beam") as rig:
@@ -168,8 +199,10 @@ class Rig:
         ((500, 1), 10.0)
     """
 
-    def __init__(self, calibration: Calibration, daq: Any, amplifier: Any, backend: str,
-                 plant: control.StateSpace | None, amplifier_faults: deque | None = None):
+    def __init__(self, calibration: Calibration, daq: Daq, amplifier: Amplifier, backend: str,
+                 plant: control.StateSpace | None, amplifier_faults: deque | None = None, *,
+                 engine: str = "inprocess", worker: WorkerClient | None = None,
+                 realtime: dict[str, Any] | None = None):
         cal = calibration
         self.calibration = cal
         self.name = cal.name
@@ -181,87 +214,90 @@ class Rig:
         self.gains_v_per_v = np.array([a.gain_v_per_v for a in cal.actuators.values()])
         self.limits_v = np.array([a.limits_v for a in cal.actuators.values()])
         self.sensor_volts_per_unit = np.array([s.volts_per_unit for s in cal.sensors.values()])
+        self.scaling = Scaling(self.sensor_volts_per_unit, self.gains_v_per_v, self.limits_v)
         self.plant = plant
         self.daq = daq
         self.amplifier = amplifier
-        self.sinks: list[Any] = []
+        self.sinks: list[Sink] = []
         self.time_s = 0.0
         self.clamped_samples = 0
         self.events: list[tuple[float, str, str]] = []
-        self._inputs = {s.name: ChannelSpec(s.daq_channel, s.daq_range_v)
-                        for s in cal.sensors.values()}
-        self._outputs = {a.name: ChannelSpec(a.daq_channel, a.daq_range_v)
-                         for a in cal.actuators.values()}
+        self.engine = engine
+        self._inputs, self._outputs = channel_specs(cal)
         self._stream_names: set[str] = set()
         self._closed = False
         # Fault events the amplifier's own thread reported through its on_fault hook (deque
         # append and popleft are thread-safe); recorded and acted on from the rig's thread.
         self._amplifier_faults: deque | None = amplifier_faults
         self._traffic_log: Path | None = None
+        self._worker = worker
+        self._realtime = dict(realtime or {})
 
     # -- opening -------------------------------------------------------------------------------
     @classmethod
-    def open(cls, path_or_name: str | os.PathLike, backend: str | None = None) -> Rig:
+    def open(cls, path_or_name: str | os.PathLike, backend: str | None = None, *,
+             engine: str | None = None, priority: int = 50,
+             cpus: list[int] | None = None) -> Rig:
         """Open the rig of a calibration file or rig name (``"beam"`` finds ``beam.toml`` in
         ``$LABRIG_CALIBRATIONS`` or the repository's ``calibrations/``).
 
-        ``backend`` overrides the calibration's DAQ backend; ``"sim"`` simulates the whole rig
-        (DAQ and amplifier), any other name keeps the calibration's amplifier backend.
+        Parameters
+        ----------
+        path_or_name : str or path
+            Calibration file or rig name.
+        backend : str, optional
+            Overrides the calibration's DAQ backend; ``"sim"`` simulates the whole rig (DAQ and
+            amplifier), any other name keeps the calibration's amplifier backend.
+        engine : {"auto", "inprocess", "worker"}, optional
+            Where runs keep time (default ``$LABRIG_ENGINE``, else ``"auto"``). ``"worker"``: the
+            drivers are opened in a real-time worker process (:mod:`labrig.realtime`) and every
+            run goes through it; ``"inprocess"``: everything in this process (the design before
+            the worker, kept as the benchmark's anchor); ``"auto"``: ``"worker"`` when a part
+            is hardware or a CAN amplifier, and for a simulated rig: fast runs in this process,
+            paced runs in the worker (the simulator is lent to it for the run).
+        priority : int
+            The worker's ``SCHED_FIFO`` priority (0: none, nice -10 instead).
+        cpus : list of int, optional
+            CPUs the worker runs on (default: any).
+
+        Returns
+        -------
+        Rig
+
+        Raises
+        ------
+        ConfigError
+            A bad calibration, backend or engine name.
         """
+        engine = engine or os.environ.get(ENGINE_ENV) or "auto"
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         cal = load_calibration(find_calibration(path_or_name))
         daq_name = backend or cal.daq.backend
         amp_name = "sim" if backend == "sim" else cal.amplifier.backend
-        daq_backend = _load_backend(daq_name, cal, "daq.backend")
-        amp_backend = _load_backend(amp_name, cal, "amplifier.backend")
-        for part, mod, attr in (("daq", daq_backend, "open_daq"),
-                                ("amplifier", amp_backend, "open_amplifier")):
-            if not callable(getattr(mod, attr, None)):
-                raise ConfigError(cal.path, f"{part}.backend", f"a backend providing {attr}()",
-                                  daq_name if part == "daq" else amp_name)
-        context: dict[str, Any] = {
-            "ai_channels": [s.daq_channel for s in cal.sensors.values()],
-            "ao_channels": [a.daq_channel for a in cal.actuators.values()],
-            "calibration_path": cal.path,
-        }
-        plant = None
-        if daq_name == "sim" or getattr(daq_backend, "NEEDS_PLANT", False):
-            plant = rig_plant(cal)
-            context["plant"] = _series_front_ends(plant, list(cal.sensors.values()), False)
-        daq = _open_part(cal, "daq", daq_name, daq_backend.open_daq, cal.daq.table(daq_name),
-                         context)
-        amp_context: dict[str, Any] = {
-            "daq": daq, "channels": list(cal.actuators),
-            "gains_v_per_v": [a.gain_v_per_v for a in cal.actuators.values()],
-            "limits_v": [list(a.limits_v) for a in cal.actuators.values()],
-            "calibration_path": cal.path}
-        faults: deque | None = None
-        if amp_name in FAULT_HOOK_BACKENDS:
-            faults = deque()
-            amp_context["on_fault"] = faults.append
-        try:
-            amp = _open_part(cal, "amplifier", amp_name, amp_backend.open_amplifier,
-                             cal.amplifier.table(amp_name), amp_context)
-        except BaseException:
-            daq.close()
-            raise
-        rig = cls(cal, daq, amp, daq_name, plant, faults)
-        try:
-            rig._check_amplifier_setup()
-        except BaseException:
-            rig.close()
-            raise
-        return rig
+        load_backend(amp_name, cal, "amplifier.backend")
+        plant = rig_plant(cal) if needs_plant(cal, daq_name) else None
+        daq_plant = (None if plant is None else
+                     _series_front_ends(plant, list(cal.sensors.values()), False))
+        if engine == "auto":
+            engine = "lend" if daq_name == "sim" and amp_name == "sim" else "worker"
+        realtime = {"priority": priority, "cpus": cpus}
+        if engine == "worker":
+            from labrig.realtime.host import WorkerAmplifier, WorkerClient, WorkerDaq
 
-    def _check_amplifier_setup(self) -> None:
-        amp = self.amplifier
-        gains = np.asarray(amp.gain_v_per_v, dtype=float)
-        for i, name in enumerate(self.actuators):
-            if not np.isclose(gains[i], self.gains_v_per_v[i], rtol=1e-9):
-                raise ConfigError(self.calibration.path, f"actuators.{name}.gain_v_per_v",
-                                  f"the amplifier's gain ({gains[i]:g} V/V)",
-                                  float(self.gains_v_per_v[i]))
-        amp.set_limits(self.limits_v)
-        amp.disable()
+            client = WorkerClient(priority, cpus)
+            try:
+                info = client.open_drivers({"calibration_path": str(cal.path),
+                                            "daq_backend": daq_name, "amp_backend": amp_name,
+                                            "plant": _matrices(daq_plant)})
+            except BaseException:
+                client.close()
+                raise
+            return cls(cal, WorkerDaq(client, info), WorkerAmplifier(client, info), daq_name,
+                       plant, None, engine="worker", worker=client, realtime=realtime)
+        opened = open_drivers(cal, daq_name, amp_name, daq_plant)
+        return cls(cal, opened.daq, opened.amplifier, daq_name, plant, opened.faults,
+                   engine=engine, realtime=realtime)
 
     @property
     def calibration_path(self) -> str:
@@ -273,13 +309,135 @@ class Rig:
         """The calibration file verbatim."""
         return self.calibration.text
 
+    # -- the real-time worker ------------------------------------------------------------------
+    def uses_worker(self, paced: bool) -> bool:
+        """Whether a run (``paced`` or not) goes through the real-time worker."""
+        return self.engine == "worker" or (self.engine == "lend" and paced)
+
+    def worker(self) -> WorkerClient:
+        """The rig's real-time worker, started on first use (``engine="auto"`` on the
+        simulator); call it early to overlap its start with other work."""
+        if self._closed:
+            raise LabrigError(f"rig {self.name!r} is closed")
+        if self.engine == "inprocess":
+            raise LabrigError(f"rig {self.name!r} was opened with engine='inprocess'")
+        if self._worker is None or not self._worker.alive:
+            if self.engine == "worker" and self._worker is not None:
+                raise LabrigError(f"rig {self.name!r}: its real-time worker has died; open the "
+                                  "rig again")
+            from labrig.realtime.host import WorkerClient
+
+            self._worker = WorkerClient(self._realtime.get("priority", 50),
+                                        self._realtime.get("cpus"))
+        return self._worker
+
+    def run_on_worker(self, spec: dict[str, Any], n: int, rate: float, t0: float,
+                      streams: tuple[str, str], progress: Callable[[int, int], None] | None,
+                      on_start: Callable[[Any], None] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Run ``spec`` (a worker run: ``"loop"`` or ``"block"``) and drain it into the sinks.
+
+        Returns ``(sensors, commands, lateness_s, clamp_masks, info)`` of the samples received.
+        Every row the worker published reaches the sinks, also when the run ends by a trip,
+        Ctrl-C, SIGTERM, an error or the worker's death (then raised: :class:`SafetyError`,
+        :class:`KeyboardInterrupt`, the worker's error, ``WorkerDied``). ``on_start`` gets the
+        :class:`labrig.realtime.host.WorkerRun` (commands at ticks) once it started.
+        """
+        from labrig.realtime.host import STOP_TIMEOUT_S, ignore_sigint_while, ring_capacity
+        from labrig.realtime.ring import SampleRing
+
+        client = self.worker()
+        n_s, n_a = len(self.sensors), len(self.actuators)
+        width = n_s + n_a + 2
+        ring = SampleRing.create(ring_capacity(n, int(spec["block"]), rate), width)
+        rows = np.empty((n, width))
+        sensors = np.empty((n, n_s))
+        commands = np.empty((n, n_a))
+        spec = dict(spec, inputs=self._inputs, outputs=self._outputs, scaling=self.scaling,
+                    actuators=self.actuators, sample_rate_hz=rate)
+        if self.engine == "lend":
+            spec["drivers"] = pickle.dumps((self.daq, self.amplifier, self._amplifier_faults))
+        received = 0
+
+        def on_rows(a: int, b: int) -> None:
+            nonlocal received
+            sensors[a:b] = rows[a:b, :n_s]
+            commands[a:b] = rows[a:b, n_s:n_s + n_a]
+            received = b
+            self.time_s = t0 + b / rate
+            self.write_streams(streams, sensors[a:b], commands[a:b])
+            masks = rows[a:b, -1]
+            if masks.any():
+                self.report_clamps(mask_counts(masks, n_a), t0 + a / rate)
+            if progress is not None:
+                progress(b, n)
+
+        run = None
+        try:
+            run = client.start_run(spec, ring)
+            if on_start is not None:
+                on_start(run)
+            while not run.drain(rows, 0.01, on_rows):
+                pass
+        except BaseException:
+            if run is not None and not run.finished and client.alive:
+                run.stop()
+
+                def finish() -> None:
+                    deadline = time.monotonic() + STOP_TIMEOUT_S
+                    quiet = _quietly(on_rows)
+                    try:
+                        while not run.drain(rows, 0.01, quiet):
+                            if time.monotonic() > deadline:
+                                client.process.kill()
+                                break
+                    except LabrigError:
+                        pass
+
+                ignore_sigint_while(finish)
+            raise
+        finally:
+            ring.close()
+            ring.unlink()
+            info = run.info if run is not None and run.info is not None else {}
+            if "drivers" in info:
+                self.daq, self.amplifier, self._amplifier_faults = pickle.loads(info["drivers"])
+            self.time_s = t0 + received / rate
+        info["worker"] = dict(client.scheduling)
+        return (sensors[:received], commands[:received], rows[:received, -2].copy(),
+                rows[:received, -1].copy(), info)
+
+    def worker_outcome(self, info: dict[str, Any], t0: float, rate: float) -> None:
+        """Record what the worker reported (events at their ticks) and raise what ended the
+        run: a trip as :class:`SafetyError`, an error as it was raised in the worker."""
+        for k, kind, message in info.get("events", ()):
+            self.event(kind, message, t0 + k / rate)
+        if hasattr(self.daq, "last_late_samples"):
+            self.daq.last_late_samples = int(info.get("late_samples", 0))
+        status = info.get("status")
+        if status == "tripped":
+            t = t0 + (int(info["trip_tick"]) + 1) / rate
+            message = info["trip_message"]
+            self.event(info["trip_kind"], message + "; outputs zeroed, amplifier disabled", t)
+            raise SafetyError(f"rig {self.name!r}: {message} at t = {t:.4f} s; the run was "
+                              "stopped with the outputs at zero and the amplifier disabled")
+        if status == "failed":
+            from labrig.realtime.host import _worker_error
+
+            blob = info.get("exception", b"")
+            raise _worker_error(("error", "error", info.get("error", ""), blob))
+        if info.get("stop_errors"):
+            raise LabrigError(f"rig {self.name!r}: while stopping safely: "
+                              f"{info['stop_errors'][0]}")
+
     # -- runs ----------------------------------------------------------------------------------
     def begin_run(self, run_path: str | os.PathLike | None = None) -> None:
         """Start a new run (``labrig.experiment.Experiment`` calls it): the clock back to 0, the
         stream names free again (the run's streams are ``sensors`` and ``actuators``), the clamp
         counter and the event list emptied. With ``run_path`` (the run file) and an amplifier
-        whose settings ask for a traffic log (``log_format``, e.g. ``[amplifier.canamp] log =
-        "blf"``), the CAN bus traffic is logged next to the run file until :meth:`end_run`.
+        that logs its bus traffic (:class:`drivers.base.TrafficLogging`) and whose settings ask
+        for a log (``log_format``, e.g. ``[amplifier.canamp] log = "blf"``), the CAN bus
+        traffic is logged next to the run file until :meth:`end_run`.
 
         Example:
             >>> with Rig.open("beam") as rig:
@@ -290,16 +448,17 @@ class Rig:
         """
         if self._closed:
             raise LabrigError(f"rig {self.name!r} is closed")
-        if self._traffic_log is not None:  # a run begun by hand and never ended
-            self._traffic_log = None
-            self.amplifier.stop_traffic_log()
+        amp = self.amplifier
+        if self._traffic_log is not None and isinstance(amp, TrafficLogging):
+            self._traffic_log = None  # a run begun by hand and never ended
+            amp.stop_traffic_log()
         self._stream_names.clear()
         self.time_s = 0.0
         self.clamped_samples = 0
         self.events = []
-        fmt = getattr(self.amplifier, "log_format", None)
+        fmt = amp.log_format if isinstance(amp, TrafficLogging) else None
         if run_path is not None and fmt:
-            self._traffic_log = Path(self.amplifier.log_traffic(run_path, fmt))
+            self._traffic_log = Path(amp.log_traffic(run_path, fmt))
 
     def end_run(self) -> Path | None:
         """End the run begun by :meth:`begin_run`: record an amplifier fault reported since the
@@ -312,17 +471,18 @@ class Rig:
             ...     rig.begin_run(); rig.end_run() is None
             True
         """
-        for message in self._take_amplifier_faults():
+        for message in self.safety.take_fault_messages():
             self.event("amplifier_fault", message + " (after the run's last safety check)")
         path, self._traffic_log = self._traffic_log, None
-        if path is None:
+        amp = self.amplifier
+        if path is None or not isinstance(amp, TrafficLogging):
             return None
         error = ""
         try:
-            self.amplifier.stop_traffic_log()
+            amp.stop_traffic_log()
         except Exception as exc:  # the run file still has to say where the log is
             error = f"; stopping it failed: {type(exc).__name__}: {exc}"
-        log = getattr(self.amplifier, "last_traffic_log", None)
+        log = amp.last_traffic_log
         frames = getattr(log, "frames", None) if getattr(log, "path", None) == path else None
         count = "" if frames is None else f", {frames} frames"
         failed = getattr(log, "error", None)
@@ -374,17 +534,25 @@ class Rig:
             sink.write_block(streams[0], sensors)
             sink.write_block(streams[1], actuators)
 
+    def record_timing(self, stream: str, lateness: Lateness,
+                      worker: Mapping[str, Any] | None) -> None:
+        """Give a run's per-tick lateness (and the worker's scheduling) to every sink that keeps
+        it (:class:`labrig.sink.TimingSink`: the run file)."""
+        for sink in self.sinks:
+            if isinstance(sink, TimingSink):
+                sink.timing(stream, lateness.as_dict(), lateness.counts, lateness.edges_s,
+                            dict(worker or {}))
+
     # -- safety --------------------------------------------------------------------------------
+    @property
+    def safety(self) -> Safety:
+        """The safety checks on this rig's amplifier (and its fault hook's reports)."""
+        return Safety(self.amplifier, self.actuators, self._amplifier_faults)
+
     def clamp(self, commands_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clamp patch voltages (shape ``(n, actuators)`` or ``(actuators,)``) to ``limits_v``;
         returns the clamped copy and the number of clamped values per actuator."""
-        commands_v = np.asarray(commands_v, dtype=float)
-        out = np.clip(commands_v, self.limits_v[:, 0], self.limits_v[:, 1])
-        if np.array_equal(out, commands_v):  # the usual case, and much cheaper than counting
-            return out, np.zeros(len(self.actuators), dtype=int)
-        changed = out != commands_v
-        counts = np.count_nonzero(changed, axis=0) if out.ndim == 2 else changed.astype(int)
-        return out, np.atleast_1d(counts)
+        return self.scaling.clamp(commands_v)
 
     def report_clamps(self, counts: np.ndarray, t: float | None = None) -> None:
         """Count clamped values and emit one ``"clamp"`` event naming the actuators."""
@@ -398,37 +566,9 @@ class Rig:
     def check_safety(self, reader: Any, t: float | None = None) -> None:
         """Stop the run (outputs zero, amplifiers off) and raise SafetyError on an over-range or
         an amplifier fault (in its status, or reported by its ``on_fault`` hook)."""
-        over = np.asarray(reader.over_range, dtype=bool)
-        if over.any():
-            names = [reader.channels[i] for i in np.flatnonzero(over)]
-            self._trip("over_range", f"sensor over-range on {', '.join(names)}", t)
-        self._trip_on_reported_faults(t)
-        status = self.amplifier.status()
-        if not status.ok:
-            if self._amplifier_faults is not None:
-                # The driver reports the fault once its fail-safe disable is done; a faulted
-                # amplifier's disable() waits for that, so the report names what happened.
-                self.safe_stop()
-                self._trip_on_reported_faults(t)
-            bad = [f"{self.actuators[i]}: {f!r}" for i, f in enumerate(status.faults) if f]
-            self._trip("amplifier_fault", f"amplifier fault ({'; '.join(bad)})", t)
-
-    def _take_amplifier_faults(self) -> list[str]:
-        """Sentences for the fault events the amplifier reported since the last call."""
-        messages = []
-        while self._amplifier_faults:
-            ev = self._amplifier_faults.popleft()
-            where = "the whole amplifier" if ev.channel is None else f"channel {ev.channel}"
-            ack = ("the amplifier acknowledged the disable" if ev.disable_acknowledged else
-                   "the disable was not acknowledged: the amplifier's watchdog turns it off")
-            messages.append(f"amplifier fault {fault_names(ev.fault)} on {where}: "
-                            f"{ev.message}; {ack}")
-        return messages
-
-    def _trip_on_reported_faults(self, t: float | None) -> None:
-        messages = self._take_amplifier_faults() if self._amplifier_faults else []
-        if messages:
-            self._trip("amplifier_fault", "; ".join(messages), t)
+        found = self.safety.check(reader, self.safe_stop)
+        if found is not None:
+            self._trip(found[0], found[1], t)
 
     def _trip(self, kind: str, message: str, t: float | None) -> None:
         self.safe_stop()
@@ -452,10 +592,14 @@ class Rig:
     def start(self, mode: TimingMode, sample_rate_hz: float | None = None, *,
               paced: bool = False, samples_per_channel: int | None = None) -> tuple[Any, Any]:
         """Configure the DAQ for ``mode`` with every channel, enable the amplifier, start the
-        clock. Returns the driver's ``(reader, writer)`` (DAQ volts, in the rig's column order).
-        Callers end with :meth:`safe_stop`; :meth:`acquire` and ``labrig.loop`` do both."""
+        clock, in this process. Returns the driver's ``(reader, writer)`` (DAQ volts, in the
+        rig's column order). Callers end with :meth:`safe_stop`; :meth:`acquire` and
+        ``labrig.loop`` do both. Not available when the drivers live in the worker."""
         if self._closed:
             raise LabrigError(f"rig {self.name!r} is closed")
+        if self.engine == "worker":
+            raise LabrigError(f"rig {self.name!r}: its drivers are open in the real-time "
+                              "worker; run through Rig.acquire or labrig.loop.run_loop")
         rate = float(sample_rate_hz or self.sample_rate_hz)
         timing = Timing(mode, rate, samples_per_channel, paced)
         try:
@@ -468,7 +612,7 @@ class Rig:
             self.daq.start()
         except DriverError as exc:
             self.safe_stop()
-            for message in self._take_amplifier_faults():
+            for message in self.safety.take_fault_messages():
                 self.event("amplifier_fault", message)
             raise LabrigError(f"rig {self.name!r}: {exc}") from exc
         except BaseException:
@@ -518,7 +662,9 @@ class Rig:
         for ``duration_s`` seconds (or ``n_samples``) in block mode; outputs zeroed at the end.
 
         Blocks of ``block_s`` seconds go to the sinks; safety is checked after each block.
-        ``progress(done, total)`` is called after each block. See the class example.
+        ``progress(done, total)`` is called after each block. A paced run (and every run of a
+        rig whose drivers live in the worker) runs in the real-time worker. See the class
+        example.
         """
         rate = float(sample_rate_hz or self.sample_rate_hz)
         if n_samples is None:
@@ -528,17 +674,36 @@ class Rig:
             n_samples = int(round(duration_s * rate))
         if n_samples <= 0:
             raise ValueError(f"n_samples must be positive, got {n_samples}")
+        if self._closed:
+            raise LabrigError(f"rig {self.name!r} is closed")
         commands, counts = self.clamp(self.excitation_array(excitation, n_samples))
         block = max(1, min(n_samples, int(round(block_s * rate))))
         t0 = self.time_s
         stream_names = self.open_streams(rate, t0, streams)
         if counts.any():
             self.report_clamps(counts, t0)
+        clamped = {a: int(c) for a, c in zip(self.actuators, counts, strict=True)}
+        if self.uses_worker(paced):
+            sensors, sent, lateness, _, info = self.run_on_worker(
+                {"kind": "block", "commands": commands, "block": block, "paced": paced},
+                n_samples, rate, t0, stream_names, progress)
+            self.worker_outcome(info, t0, rate)
+            late = int(info.get("late_samples", 0))
+            if late:
+                self.event("late_samples", f"{late} samples were read late", self.time_s)
+            stats = lateness_stats(lateness, 1.0 / rate)
+            self.record_timing(stream_names[0], stats, info["worker"])
+            return Acquisition(rate, t0, sensors, sent, self.sensors, self.actuators,
+                               self.sensor_units, clamped, late, stream_names,
+                               lateness=stats, worker=info["worker"], lateness_s=lateness)
         sensors = np.empty((n_samples, len(self.sensors)))
         scale = 1.0 / self.sensor_volts_per_unit
         daq_v = commands / self.gains_v_per_v
         reader, writer = self.start(TimingMode.CONTINUOUS, rate, paced=paced,
                                     samples_per_channel=max(block, int(rate)))
+        measure = paced or self.backend != "sim"
+        lateness = np.zeros(n_samples) if measure else None
+        t_clock = self.daq.clock_start_s or time.perf_counter()
         done = 0
         try:
             writer.write(daq_v[:block])
@@ -548,6 +713,8 @@ class Rig:
                 if stop < ahead:
                     writer.write(daq_v[stop:ahead])
                 reader.read_into(sensors[done:stop])
+                if lateness is not None:
+                    lateness[done:stop] = time.perf_counter() - (t_clock + (stop - 1) / rate)
                 sensors[done:stop] *= scale
                 self.write_streams(stream_names, sensors[done:stop], commands[done:stop])
                 done = stop
@@ -561,22 +728,34 @@ class Rig:
             self.safe_stop()
         if late:
             self.event("late_samples", f"{late} samples were read late", self.time_s)
+        stats = None
+        if lateness is not None:
+            stats = lateness_stats(lateness, 1.0 / rate)
+            self.record_timing(stream_names[0], stats, None)
         return Acquisition(rate, t0, sensors, commands, self.sensors, self.actuators,
-                           self.sensor_units,
-                           {a: int(c) for a, c in zip(self.actuators, counts, strict=True)},
-                           late, stream_names)
+                           self.sensor_units, clamped, late, stream_names, lateness=stats,
+                           lateness_s=lateness)
 
     # -- closing -------------------------------------------------------------------------------
     def close(self) -> None:
-        """Zero the outputs, disable the amplifiers and release the devices (idempotent)."""
+        """Zero the outputs, disable the amplifiers and release the devices (idempotent); stop
+        the real-time worker."""
         if self._closed:
             return
         self._closed = True
         try:
-            self.safe_stop()
+            if self.engine == "worker":
+                if self._worker is not None:
+                    self._worker.close()
+                return
+            try:
+                self.safe_stop()
+            finally:
+                for part in (self.amplifier, self.daq):
+                    part.close()
         finally:
-            for part in (self.amplifier, self.daq):
-                part.close()
+            if self._worker is not None:
+                self._worker.close()
 
     def __enter__(self) -> Rig:
         return self
@@ -585,20 +764,18 @@ class Rig:
         self.close()
 
     def __repr__(self) -> str:
-        return (f"<Rig {self.name!r} backend={self.backend!r} actuators={list(self.actuators)} "
-                f"sensors={list(self.sensors)}>")
+        return (f"<Rig {self.name!r} backend={self.backend!r} engine={self.engine!r} "
+                f"actuators={list(self.actuators)} sensors={list(self.sensors)}>")
 
 
-def _open_part(cal: Calibration, part: str, name: str, opener: Callable, settings: dict,
-               context: dict) -> Any:
-    try:
-        return opener(settings, **context)
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(cal.path, f"{part}.{name}", f"settings the {name!r} backend accepts",
-                          str(exc)) from None
-    except DriverError as exc:
-        raise LabrigError(f"{cal.path}: the {part} backend {name!r} could not open: {exc}") \
-            from None
+def _quietly(fn: Callable[[int, int], None]) -> Callable[[int, int], None]:
+    """``fn`` with its errors swallowed (the last rows of a run already ending on an error)."""
+    def call(a: int, b: int) -> None:
+        try:
+            fn(a, b)
+        except Exception:  # noqa: BLE001 - the first error is the one raised
+            pass
+    return call
 
 
 def rig_plant(cal: Calibration) -> control.StateSpace:

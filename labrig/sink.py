@@ -29,3 +29,17 @@ class Sink(Protocol):
 
     def event(self, t: float, kind: str, message: str = "") -> None:
         """Record an event at time ``t`` seconds (e.g. kind ``"controller_on"``)."""
+
+
+@runtime_checkable
+class TimingSink(Protocol):
+    """A sink that keeps a run's per-tick lateness (the run file does; a live view need not).
+
+    ``summary``: ``period_s``, ``ticks``, ``late``, ``p50_s``, ``p99_s``, ``max_s``; ``counts``
+    per bin of ``edges_s`` (s); ``worker``: the real-time worker's scheduling (policy, priority,
+    nice, affinity, memory lock, start time), empty for an in-process run.
+    """
+
+    def timing(self, stream: str, summary: dict, counts: np.ndarray, edges_s: np.ndarray,
+               worker: dict) -> None:
+        """Store the lateness of the ticks behind stream ``stream``."""

@@ -417,6 +417,25 @@ class RunWriter:
                 dataset.attrs[key] = _attr_value(value)
             self._flush_locked()
 
+    def timing(self, stream: str, summary: Mapping[str, Any], counts: np.ndarray,
+               edges_s: np.ndarray, worker: Mapping[str, Any]) -> None:
+        """Store a run's per-tick lateness at ``/streams/<stream>/lateness`` (implements
+        :class:`labrig.sink.TimingSink`): the histogram ``counts`` as the dataset, the bin
+        ``edges_s`` (s) and the ``summary`` (``period_s``, ``ticks``, ``late``, ``p50_s``,
+        ``p99_s``, ``max_s``) as attributes, ``worker`` (the worker's scheduling) as JSON."""
+        with self._lock:
+            self._check_open()
+            state = self._streams.get(stream)
+            group = self._file["streams"][state.name if state is not None else stream]
+            if "lateness" in group:
+                del group["lateness"]
+            dataset = group.create_dataset("lateness", data=np.asarray(counts, dtype=np.int64))
+            dataset.attrs["edges_s"] = np.asarray(edges_s, dtype=float)
+            for key, value in summary.items():
+                dataset.attrs[key] = _attr_value(value)
+            dataset.attrs["worker"] = to_json(dict(worker))
+            self._flush_locked()
+
     def set_metadata(self, **values: Any) -> None:
         """Set root attributes (for example ``headline="reduction_80hz"``)."""
         with self._lock:
@@ -682,6 +701,22 @@ class Stream:
     @property
     def n_samples(self) -> int:
         return int(self.dataset.shape[0])
+
+    @property
+    def lateness(self) -> dict[str, Any] | None:
+        """The per-tick lateness of the run behind this stream (``period_s``, ``ticks``,
+        ``late``, ``p50_s``, ``p99_s``, ``max_s``, ``counts``, ``edges_s``, ``worker``), or
+        ``None`` when the run did not measure it (a fast simulator run)."""
+        with self._run._reading(f"stream {self.name!r}"):
+            group = self._run.h5["streams"][self.name]
+            if "lateness" not in group:
+                return None
+            dataset = group["lateness"]
+            out: dict[str, Any] = {k: _decode(v) for k, v in dataset.attrs.items()}
+            out["counts"] = dataset[()]
+            out["worker"] = json.loads(out.get("worker") or "{}")
+        return out
+
 
     @property
     def shape(self) -> tuple[int, int]:

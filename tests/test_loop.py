@@ -149,7 +149,8 @@ def test_an_amplifier_fault_in_the_loop_stops_it_with_outputs_at_zero(tmp_path: 
         stage = rig.daq.power_stage
         assert not stage.output_v.any() and not stage.enabled.any() and not rig.daq.running
     assert sink.kinds()[:1] == ["controller_on"] and "amplifier_fault" in sink.kinds()
-    assert sink.data("sensors").shape[0] == 300  # the block holding the trip at 0.05 s
+    # safety is checked on every tick: the run stops on the tick the fault appeared (0.05 s)
+    assert sink.data("sensors").shape[0] == 251
 
 
 class _Failing:

@@ -61,6 +61,10 @@ class SimAmplifier(Amplifier):
         """Disable every channel: outputs to 0 V."""
         self.power_stage.disable()
 
+    def fault_pending(self) -> bool:
+        """Whether a channel of the power stage latched a fault (checked on every tick)."""
+        return self.power_stage.faulted
+
     def status(self) -> AmplifierStatus:
         """Enable state, latched faults, output voltage and temperature of every channel."""
         stage = self.power_stage

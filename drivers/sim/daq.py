@@ -243,6 +243,10 @@ class SimDaq(Daq):
         self._dt_s = 0.0
         self._u = np.zeros(self._b.shape[1])
         self._y = np.zeros(len(self.ai_channels))
+        #: How long before a paced tick the clock stops sleeping and spins (s). The default
+        #: suits an ordinary process; the real-time worker lowers it when it runs SCHED_FIFO
+        #: (its wake-ups are then punctual) so that it spins less.
+        self.sleep_margin_s = _SLEEP_MARGIN_S
 
     # -- set-up --------------------------------------------------------------------------------
     def _discrete_plant(self, rate_hz: float) -> DiscretePlant:
@@ -321,6 +325,11 @@ class SimDaq(Daq):
         """Samples read after their clock had already ticked again (paced mode), since ``start``."""
         return self._late
 
+    @property
+    def clock_start_s(self) -> float | None:
+        """Tick 0 of a paced run on ``time.perf_counter``'s clock (s); ``None`` when not paced."""
+        return self._t0 if self._paced and self.running else None
+
     def reset_state(self) -> None:
         """Bring the simulated structure to rest (plant state zero)."""
         for plant in self._plants.values():
@@ -330,8 +339,9 @@ class SimDaq(Daq):
     def _wait_until(self, deadline: float) -> float:
         now = time.perf_counter()
         remaining = deadline - now
-        if remaining > _SLEEP_MARGIN_S:
-            time.sleep(remaining - _SLEEP_MARGIN_S)
+        margin = self.sleep_margin_s
+        if remaining > margin:
+            time.sleep(remaining - margin)
         while now < deadline:
             now = time.perf_counter()
         return now
@@ -397,6 +407,7 @@ class SimAnalogInput(AnalogInput):
         ranges = np.array(self.range_v, dtype=float).reshape(-1, 2)
         self._adc = Converter(ranges, daq.resolution_bits)
         self._over = np.zeros(len(self.channels), dtype=bool)
+        self._any_over = False
 
     def read_into(self, buffer: np.ndarray) -> int:
         """Fill ``buffer`` (shape ``(n, channels)``) with the next ``n`` samples (block mode)."""
@@ -405,6 +416,7 @@ class SimAnalogInput(AnalogInput):
         y = self._daq._tick_block(buffer.shape[0])
         volts, over = self._adc.convert(y if self._identity else y[:, self._index])
         self._over |= over
+        self._any_over = self._any_over or bool(over.any())
         buffer[:] = volts
         return buffer.shape[0]
 
@@ -419,6 +431,7 @@ class SimAnalogInput(AnalogInput):
             y = self._selected
         if self._adc.convert_sample(y):
             self._over |= self._adc.saturated_channels(y)
+            self._any_over = True
         return self._adc.sample
 
     @property
@@ -426,9 +439,14 @@ class SimAnalogInput(AnalogInput):
         """Per channel: whether any sample since the last :meth:`clear_over_range` saturated."""
         return self._over.copy()
 
+    def over_range_seen(self) -> bool:
+        """Whether any channel saturated since the last :meth:`clear_over_range` (per tick)."""
+        return self._any_over
+
     def clear_over_range(self) -> None:
         """Reset the over-range flags."""
         self._over[:] = False
+        self._any_over = False
 
 
 class SimAnalogOutput(AnalogOutput):

@@ -72,11 +72,27 @@ class DiscretePlant:
         self._stacked = np.block([[a, b], [c, d]])
         self._s = np.zeros(n + self.n_inputs)
         self._r = np.zeros(n + self.n_outputs)
+        self._views()
+        self._modal = self._modal_form()
+
+    def _views(self) -> None:
+        n = self.n_states
         self._x = self._s[:n]
         self._u = self._s[n:]
         self._x_next = self._r[:n]
         self._y = self._r[n:]
-        self._modal = self._modal_form()
+
+    def __getstate__(self) -> dict:
+        # The per-sample views share memory with _s and _r; pickling would copy them apart
+        # (a plant moved to the real-time worker would stop evolving), so they are rebuilt.
+        state = self.__dict__.copy()
+        for name in ("_x", "_u", "_x_next", "_y"):
+            del state[name]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views()
 
     def _modal_form(self) -> dict | None:
         if self.n_states == 0:

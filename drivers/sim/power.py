@@ -57,6 +57,7 @@ class PowerStage:
         self.command_span_v = np.full(n, np.inf)
         self.enabled = np.zeros(n, dtype=bool)
         self.faults: list[Fault] = [Fault.NONE] * n
+        self.faulted = False  # whether any channel latched a fault (a cheap per-tick check)
         self.temperature_c = np.full(n, AMBIENT_TEMPERATURE_C)
         self.output_v = np.zeros(n)
         self.sample_index = 0
@@ -212,11 +213,13 @@ class PowerStage:
             self.faults[i] = self.faults[i] | fault
             if fault & Fault.OVER_TEMPERATURE:
                 self.temperature_c[i] = OVER_TEMPERATURE_C
+        self.faulted = any(self.faults)
         self._update_active()
 
     def clear_faults(self) -> None:
         """Reset every latched fault and scheduled fault (the enable state is unchanged)."""
         self.faults = [Fault.NONE] * len(self.channels)
+        self.faulted = False
         self._scheduled.clear()
         self._pending_time_s.clear()
         self.temperature_c[:] = AMBIENT_TEMPERATURE_C

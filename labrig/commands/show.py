@@ -79,6 +79,31 @@ def stream_summary(stream: Stream) -> list[dict[str, str]]:
     return rows
 
 
+def lateness_line(lateness: dict[str, Any]) -> str:
+    """The lateness line of a stream: late ticks, p50 / p99 / max, where the ticks ran.
+
+    Example:
+        >>> print(lateness_line({"ticks": 1000, "late": 1, "p50_s": 2e-5, "p99_s": 5e-5,
+        ...                      "max_s": 3e-4, "period_s": 2e-4, "worker": {}}))
+        ... # doctest: +NORMALIZE_WHITESPACE
+        lateness: 1 of 1000 ticks late (0.100 %), p50 20 us, p99 50 us, max 300 us
+        (period 200 us); in-process
+    """
+    ticks = int(lateness.get("ticks", 0))
+    late = int(lateness.get("late", 0))
+    pct = 100.0 * late / ticks if ticks else 0.0
+    worker = lateness.get("worker") or {}
+    where = "in-process"
+    if worker:
+        where = (f"worker pid {worker.get('pid')}, {worker.get('policy')} priority "
+                 f"{worker.get('priority')}, nice {worker.get('nice')}, CPUs "
+                 f"{','.join(str(c) for c in worker.get('affinity', []))}")
+    return (f"lateness: {late} of {ticks} ticks late ({pct:.3f} %), p50 "
+            f"{lateness['p50_s'] * 1e6:.0f} us, p99 {lateness['p99_s'] * 1e6:.0f} us, max "
+            f"{lateness['max_s'] * 1e6:.0f} us (period {lateness['period_s'] * 1e6:.0f} us); "
+            f"{where}")
+
+
 def _model_line(name: str, sys: Any) -> str:
     kind = "continuous" if not sys.dt else f"discrete, dt = {sys.dt:g} s"
     return (f"{name}: {sys.nstates} states, inputs ({', '.join(sys.input_labels)}), "
@@ -134,6 +159,9 @@ def describe(run: RunFile, max_events: int = 50) -> str:
         summary = stream_summary(stream)
         columns = [(c, c) for c in ("channel", "unit", "mean", "rms", "min", "max")]
         lines.extend("    " + line for line in table(summary, columns).splitlines())
+        lateness = stream.lateness
+        if lateness is not None:
+            lines.append("    " + lateness_line(lateness))
 
     events = run.events
     lines.append(f"events ({len(events)})")
