@@ -1,9 +1,11 @@
 """The beam rig with ``[amplifier] backend = "canamp"``: labrig.Rig opens the simulated DAQ and a
-CAN amplifier whose simulated node drives the DAQ's power stage over a virtual bus; an acquisition
-runs through it, and a power-stage fault during a paced acquisition stops the run safely."""
+CAN amplifier in the real-time worker, whose simulated node (a process of its own, on the ipc bus)
+drives the DAQ's power stage; an acquisition runs through it, and a power-stage fault during a
+paced acquisition stops the run safely."""
 
 from __future__ import annotations
 
+import os
 import re
 import uuid
 from pathlib import Path
@@ -34,30 +36,35 @@ def canamp_calibration(tmp_path: Path, extra: str = "") -> Path:
 
 def test_an_acquisition_runs_through_the_can_amplifier(tmp_path):
     with Rig.open(canamp_calibration(tmp_path)) as rig:
-        amp = rig.amplifier
-        stage = rig.daq.power_stage
-        assert amp.sim_node.power_stage is stage
-        assert amp.gain_v_per_v.tolist() == [20.0, 20.0]
-        assert amp.limits_v.tolist() == [[-50.0, 150.0], [-50.0, 150.0]]
+        # the drivers live in the real-time worker, the node in a process of its own; the node
+        # drives the worker's simulated power stage over its link
+        worker = rig.worker()
+        assert rig.uses_worker(paced=False)
+        assert worker.call("amplifier.sim_node.pid") not in (os.getpid(), worker.pid)
+        assert worker.call("daq.power_stage.gain_v_per_v").tolist() == [20.0, 20.0]
+        assert worker.call("daq.power_stage.limits_v").tolist() == [[-50.0, 150.0]] * 2
+        assert rig.amplifier.gain_v_per_v.tolist() == [20.0, 20.0]
         t = np.arange(2500) / 5000.0
         run = rig.acquire(n_samples=2500, excitation={"act2": 20.0 * np.sin(2 * np.pi * 80 * t)})
         assert np.max(np.abs(run.sensors)) > 0.01  # the beam answered the disturbance patch
-        assert not amp.sim_node.enabled.any() and not stage.enabled.any()
-        assert amp.faulted is None
+        assert not worker.call("amplifier.sim_node.enabled").any()
+        assert not worker.call("daq.power_stage.enabled").any()
+        assert worker.call("amplifier.faulted") is None
 
 
 def test_a_stage_fault_during_a_paced_run_stops_it_with_the_amplifier_off(tmp_path):
     with Rig.open(canamp_calibration(tmp_path)) as rig:
-        stage = rig.daq.power_stage
-        stage.inject_fault(Fault.OUTPUT_TRIP, ["ao1"], at_s=0.05)
+        worker = rig.worker()
+        worker.call("daq.power_stage.inject_fault", Fault.OUTPUT_TRIP, ["ao1"], at_s=0.05)
         with pytest.raises(SafetyError, match="amplifier fault"):
             rig.acquire(duration_s=1.0, paced=True, block_s=0.02,
                         excitation={"act2": np.full(5000, 10.0)})
-        amp = rig.amplifier
-        assert amp.wait_fail_safe(1.0)
-        assert amp.faulted.fault == Fault.OUTPUT_TRIP and amp.faulted.channel == "act2"
-        assert not amp.sim_node.enabled.any() and not stage.enabled.any()
-        assert np.all(stage.output_v == 0.0)
+        assert worker.call("amplifier.wait_fail_safe", 1.0)
+        event = worker.call("amplifier.faulted")
+        assert event.fault == Fault.OUTPUT_TRIP and event.channel == "act2"
+        assert not worker.call("amplifier.sim_node.enabled").any()
+        assert not worker.call("daq.power_stage.enabled").any()
+        assert np.all(worker.call("daq.power_stage.output_v") == 0.0)
         assert rig.time_s < 0.5
 
 
