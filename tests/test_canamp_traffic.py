@@ -122,3 +122,21 @@ def test_frames_from_a_bus_whose_channel_name_ends_in_digits_are_logged(tmp_path
     log.stop()
     assert log.error is None and log.frames == 4
     assert summarise(log.path).frames == 4
+
+
+def test_the_backend_summarises_its_logs_for_labrig_show(tmp_path):
+    import drivers.canamp
+    from drivers.base import ShowsLogs
+
+    assert isinstance(drivers.canamp, ShowsLogs)
+    path = tmp_path / "run.can.asc"
+    log = TrafficLog(path)
+    proto = Protocol(1)
+    for k in range(10):
+        msg = proto.encode("HostHeartbeat", Counter=k, State=1, TimeoutMs=250)
+        msg.timestamp = 1_700_000_000.0 + 0.05 * k
+        log.on_message_received(msg)
+    log.stop()
+    assert drivers.canamp.is_log(path) and not drivers.canamp.is_log(tmp_path / "run.h5")
+    text = drivers.canamp.log_summary(path, {"bitrate": 500_000})
+    assert "HostHeartbeat" in text and "of 500 kbit/s" in text

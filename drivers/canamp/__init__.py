@@ -14,6 +14,7 @@ Example::
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from drivers.canamp.driver import CanAmplifier, FaultEvent, fault_text
@@ -36,7 +37,9 @@ __all__ = [
     "bus_load",
     "fault_text",
     "frame_bits",
+    "is_log",
     "load_database",
+    "log_summary",
     "log_path_next_to",
     "open_amplifier",
     "show",
@@ -66,6 +69,31 @@ _OTHER_KEYS = {"backend", "interface", "channel", "bitrate", "bus_options", "log
 
 
 TABLE = "[amplifier.canamp]"
+
+
+def is_log(path: str | Path) -> bool:
+    """Whether ``path`` is a CAN traffic log this backend writes next to a run file
+    (``*.can.blf``, ``*.can.asc``): with :func:`log_summary`, the ``drivers.base.ShowsLogs``
+    capability ``labrig show`` asks for.
+
+    Example::
+
+        >>> is_log("runs/x/run.can.blf"), is_log("runs/x/run.h5")
+        (True, False)
+    """
+    return Path(path).name.endswith((".can.blf", ".can.asc"))
+
+
+def log_summary(path: str | Path, settings: dict) -> str:
+    """The summary of the traffic log ``path``; ``settings`` is the run calibration's
+    ``[amplifier.canamp]`` table (its ``bitrate``, 1 Mbit/s by default, sets the bus load).
+
+    Example::
+
+        >>> # print(log_summary("runs/x/run.can.blf", {"bitrate": 500000}))
+    """
+    bitrate = settings.get("bitrate", 1_000_000) if isinstance(settings, dict) else 1_000_000
+    return show(path, bitrate_bps=float(bitrate))
 
 
 def _bad(key: str, expected: str, got: Any) -> ValueError:
