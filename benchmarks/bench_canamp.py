@@ -22,7 +22,11 @@ Then, in this run:
 and computes the bus load the protocol needs for 25 channels at its 20 ms status period against the
 1 Mbit/s classic-CAN budget (frame lengths with worst-case bit stuffing, Davis et al. 2007).
 
-Run: ``python benchmarks/bench_canamp.py`` (``--runs 0`` skips the paced runs, ``--runs 3
+A paced 5 kHz control loop in the worker (``--loop S``, default 5 s): its lateness with the CAN
+amplifier's supervision thread beside the tick loop, against the simulated amplifier (anchor), and
+the heartbeat intervals.
+
+Run: ``python benchmarks/bench_canamp.py`` (``--runs 0 --loop 0`` skips the rig runs, ``--runs 3
 --duration 2`` for a short look).
 """
 
@@ -288,13 +292,65 @@ def bench_paced(runs: int, duration_s: float) -> None:
     print()
 
 
+def loop_with_amplifier(arrangement: str, duration_s: float, folder: Path) -> dict:
+    """A 5 kHz paced single-point loop (a static gain on the beam) in the real-time worker, with
+    the CAN amplifier (its supervision thread beside the tick loop) or the simulated one: the
+    run's lateness and, for CAN, the host heartbeat intervals of its BLF log."""
+    import control
+
+    from labrig.controllers import StateSpaceController
+    from labrig.experiment import Experiment
+    from labrig.loop import run_loop
+    from labrig.rig import Rig
+
+    calibration = can_calibration(folder, "worker") if arrangement == "canamp" else BEAM
+    k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000, inputs=["sensor"],
+                                        outputs=["act1"]))
+    n = int(round(duration_s * 5000))
+    t = np.arange(n) / 5000.0
+    trip = None
+    with Rig.open(calibration) as rig:
+        with Experiment(f"bench-loop-{arrangement}", rig=rig, out=folder / "loops",
+                        live="save") as exp:
+            try:
+                result = run_loop(rig, k, duration_s, paced=True,
+                                  excitation={"act2": 20.0 * np.sin(2 * np.pi * 80 * t)})
+            except Exception as exc:  # a false trip: reported, not raised
+                trip, result = str(exc).splitlines()[0][:110], None
+    blf = exp.path.with_name("run.can.blf")
+    return {"lateness": None if result is None else result.lateness, "trip": trip,
+            "intervals_s": heartbeat_intervals_s(blf) if blf.is_file() else np.array([]),
+            "load": os.getloadavg()}
+
+
+def bench_loop(duration_s: float) -> None:
+    print(f"5 kHz paced control loop in the worker, {duration_s:g} s, default live sink "
+          f"(load {os.getloadavg()[0]:.1f})")
+    with tempfile.TemporaryDirectory(prefix="bench-canamp-loop-") as tmp:
+        for arrangement in ("sim", "canamp"):
+            r = loop_with_amplifier(arrangement, duration_s, Path(tmp))
+            what = ("simulated amplifier (anchor)" if arrangement == "sim"
+                    else "CAN amplifier, supervision thread in the worker")
+            print(f"  {what}: {r['lateness'] if r['lateness'] is not None else 'no lateness'}"
+                  f"; trip: {r['trip']}; load {r['load'][0]:.1f}")
+            g = r["intervals_s"] * 1e3
+            if g.size:
+                print(f"    host heartbeat intervals (BLF, {g.size}): mean {g.mean():.1f} ms, p99 "
+                      f"{np.percentile(g, 99):.1f}, max {g.max():.1f}")
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="paced runs per arrangement")
     parser.add_argument("--duration", type=float, default=5.0, help="seconds per run")
+    parser.add_argument("--loop", type=float, default=5.0, metavar="S",
+                        help="seconds of the paced 5 kHz loop, CAN against sim (0 skips it)")
     args = parser.parse_args()
     if args.runs > 0:
         bench_paced(args.runs, args.duration)
+    if args.loop > 0:
+        bench_loop(args.loop)
     anchor = raw_virtual_frames_per_s(DURATION_S)
     round_trips = command_round_trips_per_s(DURATION_S)
     node_fps, driver_fps = status_stream_frames_per_s(DURATION_S)
