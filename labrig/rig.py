@@ -110,8 +110,8 @@ class Acquisition:
     ``compute_us_max``: a loop's iterations longer than a period and its compute time (from the
     sample's arrival to the write); ``switch_on_s``: when a loop's controller was switched on;
     ``lateness``: per-tick lateness (:class:`labrig.realtime.ticks.Lateness`) of a paced or
-    hardware-timed run, else ``None``, and ``lateness_s`` the tick by tick values (s); ``worker``: the real-time worker's scheduling when the run
-    ran there, else ``None``.
+    hardware-timed run, else ``None``, and ``lateness_s`` the tick by tick values (s);
+    ``worker``: the real-time worker's scheduling when the run ran there, else ``None``.
     """
 
     sample_rate_hz: float

@@ -23,7 +23,15 @@ from multiprocessing import resource_tracker, shared_memory
 import numpy as np
 
 HEADER_WORDS = 8
-WRITTEN, READ, STATE = 0, 1, 2
+#: Header words: rows published, rows read, the run's state, its end's reason, when the outputs
+#: were zeroed (``time.monotonic_ns``, one clock for every process), amplifier channels still
+#: enabled after that (-1: unknown), the largest output left (uV; -1: unknown).
+WRITTEN, READ, STATE, REASON, SAFE_NS, ENABLED_AFTER, OUTPUT_UV_AFTER = range(7)
+#: Values of the STATE word.
+IDLE, RUNNING, SAFE, SAFE_STOP_FAILED = 0, 1, 2, 3
+#: Values of the REASON word.
+REASONS = {0: "", 1: "completed", 2: "tripped", 3: "stopped by the host", 4: "error",
+           5: "SIGTERM", 6: "host gone"}
 
 
 class SampleRing:

@@ -37,13 +37,14 @@ from typing import Any
 import numpy as np
 
 from drivers.base import DriverError, Timing, TimingMode
+from labrig.realtime import ring as ringmod
 from labrig.realtime.ring import SampleRing
 from labrig.realtime.sched import make_realtime, set_parent_death_signal
 from labrig.realtime.ticks import LoopPlan, Safety, Scaling, TickLoop, Tripped
 
 IDLE_POLL_S = 0.02
 #: Sleep margin of the simulated clock under SCHED_FIFO (s): wake-ups are then punctual.
-FIFO_SLEEP_MARGIN_S = float(os.environ.get("LABRIG_FIFO_MARGIN_S", "1.5e-4"))
+FIFO_SLEEP_MARGIN_S = float(os.environ.get("LABRIG_FIFO_MARGIN_S", "1e-4"))
 
 
 class HostGone(Exception):  # noqa: N818 - a reason to stop, not a user-facing error
@@ -71,13 +72,15 @@ class Worker:
         self.opened: Any = None
         self.handover = False
         self._run_actuators: tuple[str, ...] = ()
+        self.ring: SampleRing | None = None
 
     # -- life ----------------------------------------------------------------------------------
     def host_alive(self) -> bool:
         return os.getppid() == self.ppid
 
-    def safe_stop(self) -> list[str]:
-        """Outputs to 0 V, amplifier off; the errors as text (every step runs)."""
+    def safe_stop(self, reason: int = 0) -> list[str]:
+        """Outputs to 0 V, amplifier off; the errors as text (every step runs). During a run,
+        the ring's header records when, why, and what the amplifier reports afterwards."""
         errors = []
         for part, action in (("daq", "stop"), ("amplifier", "disable")):
             obj = getattr(self, part)
@@ -87,6 +90,23 @@ class Worker:
                 getattr(obj, action)()
             except Exception as exc:  # noqa: BLE001 - the other step must still run
                 errors.append(f"{part}.{action}: {type(exc).__name__}: {exc}")
+        ring = self.ring
+        if ring is not None and ring.header is not None and reason:
+            header = ring.header
+            if header[ringmod.STATE] == ringmod.RUNNING:  # the first stop of the run counts
+                header[ringmod.SAFE_NS] = time.monotonic_ns()
+                header[ringmod.REASON] = reason
+                enabled, output_uv = -1, -1
+                try:
+                    status = self.amplifier.status()
+                    enabled = int(np.count_nonzero(status.enabled))
+                    if status.output_v is not None:
+                        output_uv = int(round(float(np.max(np.abs(status.output_v))) * 1e6))
+                except Exception as exc:  # noqa: BLE001 - unknown, said as -1
+                    errors.append(f"amplifier.status: {type(exc).__name__}: {exc}")
+                header[ringmod.ENABLED_AFTER] = enabled
+                header[ringmod.OUTPUT_UV_AFTER] = output_uv
+                header[ringmod.STATE] = ringmod.SAFE_STOP_FAILED if errors else ringmod.SAFE
         return errors
 
     def serve(self) -> None:
@@ -185,7 +205,8 @@ class Worker:
                 self.daq, self.amplifier, self.faults = pickle.loads(spec["drivers"])
                 self.handover = True
                 self._tune_clock()
-            ring = SampleRing.attach(*spec["ring"])
+            ring = self.ring = SampleRing.attach(*spec["ring"])
+            ring.header[ringmod.STATE] = ringmod.RUNNING
             self._run_actuators = tuple(spec["actuators"])
             if spec.get("controller") is not None:  # cloudpickled by the host
                 spec["plan"].controller = pickle.loads(spec["controller"])
@@ -193,16 +214,18 @@ class Worker:
                 self._loop(spec, ring, info)
             else:
                 self._block(spec, ring, info)
+            reason = {"completed": 1, "tripped": 2, "stopped": 3}.get(info["status"], 4)
+            info["stop_errors"] = self.safe_stop(reason)
         except Terminated:
-            info["stop_errors"] = self.safe_stop()
+            info["stop_errors"] = self.safe_stop(5)
             info.update(status="failed", error="the worker got SIGTERM")
             self._reply_done(info, ring)
             raise
         except HostGone:
-            self.safe_stop()
+            self.safe_stop(6)
             raise
         except BaseException as exc:  # noqa: BLE001 - the host raises it
-            info["stop_errors"] = self.safe_stop()
+            info["stop_errors"] = self.safe_stop(4)
             info.update(status="failed", error=f"{type(exc).__name__}: {exc}",
                         traceback=traceback.format_exc(), exception=_pickled(exc))
         self._reply_done(info, ring)
@@ -214,6 +237,7 @@ class Worker:
             self.handover = False
         if ring is not None:
             ring.close()
+        self.ring = None
         try:
             self.conn.send(("done", info))
         except OSError:
@@ -296,7 +320,7 @@ class Worker:
                     break
             info["late_samples"] = int(self.daq.late_samples)
         finally:
-            info["stop_errors"] = self.safe_stop()
+            info["stop_errors"] = self.safe_stop(_reason(info))
             gc.enable()
             gc.unfreeze()
             info["done"] = done
@@ -369,10 +393,22 @@ class Worker:
                     break
             info["late_samples"] = int(self.daq.late_samples)
         finally:
-            info["stop_errors"] = self.safe_stop()
+            info["stop_errors"] = self.safe_stop(_reason(info))
             gc.enable()
             gc.unfreeze()
             info["done"] = done
+
+
+def _reason(info: dict) -> int:
+    """The REASON word for the way a run is ending (called in a ``finally``)."""
+    exc = sys.exc_info()[1]
+    if exc is None:
+        return {"completed": 1, "tripped": 2, "stopped": 3}.get(info.get("status", ""), 4)
+    if isinstance(exc, Terminated):
+        return 5
+    if isinstance(exc, HostGone):
+        return 6
+    return 4
 
 
 def _traffic_logging(amp: Any) -> bool:
@@ -428,7 +464,8 @@ def main(argv: list[str] | None = None) -> int:
     except (HostGone, Terminated):
         worker.safe_stop()
         worker.close_drivers()
-        return 2
+        sys.stdout.flush()
+        os._exit(2)  # at once: the interpreter's teardown is no part of the fail-safe
     finally:
         worker.safe_stop()
     return 0
