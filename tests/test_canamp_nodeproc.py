@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import time
 import uuid
 
@@ -153,3 +154,35 @@ def test_a_node_that_cannot_start_says_why(channel):
         NodeProcess(channel, channels=40).start()
     with pytest.raises(ValueError, match="virtual.*inside one process"):
         NodeProcess(channel, interface="virtual")
+
+
+def test_the_drivers_thread_held_past_the_status_timeout_is_no_silent_node(channel):
+    # The worker's tick loop and a long C call (a garbage collection, say) can hold the
+    # interpreter while the driver's thread is between reading the bus and checking its
+    # timeouts. The node (in its own process) kept sending: no trip. GIL switch interval as in
+    # the real-time worker; each hold (builtin sum over a range: one C call, the GIL throughout)
+    # lasts longer than the 100 ms status timeout (the watchdogs are set longer than the holds).
+    events = []
+    amp = open_amplifier(settings(channel, status_timeout_s=0.1, heartbeat_timeout_s=5.0,
+                                  node_watchdog_s=5.0),
+                         channels=["act1", "act2"], on_fault=events.append)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(5e-5)
+    try:
+        amp.enable()
+        start = time.perf_counter()
+        sum(range(200_000))
+        n = int(200_000 * 0.15 / max(time.perf_counter() - start, 1e-4))  # about 150 ms
+        holds = []
+        for _ in range(12):
+            start = time.perf_counter()
+            sum(range(n))
+            holds.append(time.perf_counter() - start)
+            time.sleep(0.03)
+        assert max(holds) > 0.1 and max(holds) < 4.0
+        time.sleep(0.1)
+        assert events == [] and amp.faulted is None
+        assert amp.status().ok and amp.sim_node.enabled.all()
+    finally:
+        sys.setswitchinterval(interval)
+        amp.close()

@@ -1,7 +1,6 @@
 """Rig and Experiment together: a rig reused for several runs starts each one fresh; on the CAN
-amplifier (its drivers in the real-time worker), a power-stage fault during a run is reported by the
-node, recorded and stops the run fail-safe, and the bus traffic of a run is logged next to its run
-file and summarised by ``labrig show``."""
+amplifier, a node fault during a run is recorded and stops it fail-safe, and the bus traffic of a
+run is logged next to its run file and summarised by ``labrig show``."""
 
 from __future__ import annotations
 
@@ -13,7 +12,6 @@ import pytest
 from _rigfiles import static_beam
 from test_canamp_rig import canamp_calibration
 
-from drivers.base import Fault
 from drivers.canamp.protocol import decode_any
 from drivers.canamp.traffic import summarise
 from labrig.cli import main
@@ -55,21 +53,21 @@ def test_a_rig_reused_for_a_second_experiment_starts_it_fresh(tmp_path) -> None:
 
 def test_a_node_fault_during_an_experiment_is_recorded_and_stops_it_fail_safe(tmp_path) -> None:
     with Rig.open(canamp_calibration(tmp_path)) as rig:
-        worker = rig.worker()  # the drivers live in the real-time worker
-        # the power stage over-currents on act2 (node channel 1) at 100 ms, block 5
-        worker.call("daq.power_stage.inject_fault", Fault.OVER_CURRENT, ["ao1"], at_s=0.1)
+        amp, stage = rig.amplifier, rig.daq.power_stage
+        assert amp.on_fault is not None  # the rig passed its hook to the driver
+
+        def fault_at_block_5(done: int, total: int) -> None:
+            if done == 500:
+                amp.sim_node.raise_fault(1, over_current=True)  # act2 is node channel 1
 
         with pytest.raises(SafetyError, match="over-current on channel act2") as raised:
             with Experiment("fault", rig=rig, out=tmp_path / "runs", live="off") as run:
-                rig.acquire(duration_s=1.0, paced=True, block_s=0.02,
+                rig.acquire(duration_s=1.0, paced=True, block_s=0.02, progress=fault_at_block_5,
                             excitation={"act2": np.full(5000, 10.0)})
-        faulted = worker.call("amplifier.faulted")
-        assert faulted is not None and faulted.disable_acknowledged
-        assert not worker.call("amplifier.sim_node.enabled").any()
-        assert not worker.call("daq.power_stage.enabled").any()
-        assert np.all(worker.call("daq.power_stage.output_v") == 0.0)
-        assert not worker.call("daq.running")
-        assert np.all(worker.call("daq._writer.latched") == 0.0)
+        assert amp.faulted is not None and amp.faulted.disable_acknowledged
+        assert not amp.sim_node.enabled.any() and not stage.enabled.any()
+        assert np.all(stage.output_v == 0.0) and not rig.daq.running
+        assert np.all(rig.daq._writer.latched == 0.0)
     with open_run(run.path) as recorded:
         assert recorded.status == "failed"
         assert recorded.metadata["error"] == f"SafetyError: {raised.value}"
@@ -89,22 +87,22 @@ def test_a_node_fault_during_a_control_loop_stops_it_and_the_next_run_is_refused
     k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000, inputs=["sensor"],
                                         outputs=["act1"]))
     with Rig.open(canamp_calibration(tmp_path)) as rig:
-        worker = rig.worker()  # the drivers live in the real-time worker
-        # the power stage of act1 (the control patch) overheats at 100 ms
-        worker.call("daq.power_stage.inject_fault", Fault.OVER_TEMPERATURE, ["ao0"], at_s=0.1)
+        amp, stage = rig.amplifier, rig.daq.power_stage
+
+        def fault_at_100_ms(done: int, total: int) -> None:
+            if done == 500:
+                amp.sim_node.raise_fault(0, over_temperature=True)  # act1, the control patch
 
         with pytest.raises(SafetyError, match="over-temperature on channel act1"):
             with Experiment("loop", rig=rig, out=tmp_path / "runs", live="off") as run:
-                run_loop(rig, k, 1.0, paced=True, block_s=0.02,
+                run_loop(rig, k, 1.0, paced=True, block_s=0.02, progress=fault_at_100_ms,
                          excitation={"act2": np.full(5000, 10.0)})
-        assert not worker.call("amplifier.sim_node.enabled").any()
-        assert np.all(worker.call("daq.power_stage.output_v") == 0.0)
+        assert not amp.sim_node.enabled.any() and np.all(stage.output_v == 0.0)
         # the driver stays tripped: the next run fails at the start, the amplifier still off
         with pytest.raises(LabrigError, match="over-temperature"):
             with Experiment("again", rig=rig, out=tmp_path / "runs", live="off") as again:
                 rig.acquire(0.1)
-        assert not worker.call("amplifier.sim_node.enabled").any()
-        assert not worker.call("daq.power_stage.enabled").any()
+        assert not amp.sim_node.enabled.any() and not stage.enabled.any()
     with open_run(run.path) as recorded:
         assert recorded.status == "failed" and "SafetyError" in recorded.metadata["error"]
         (fault,) = [e for e in recorded.events if e.kind == "amplifier_fault"]

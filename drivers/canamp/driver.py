@@ -210,8 +210,10 @@ class CanAmplifier(Amplifier):
         self._traffic: TrafficLog | None = None
         self.last_traffic_log: TrafficLog | None = None
         self._send_errors = 0
+        #: ``timeout_rechecks``: times a timeout seemed overdue only because this driver's
+        #: thread had been held; the bus was read again and the frames were there.
         self.counters = {"frames_tx": 0, "frames_rx": 0, "bus_errors": 0, "retries": 0,
-                         "other_frames": 0}
+                         "other_frames": 0, "timeout_rechecks": 0}
         self._error_passive = False
         self._state_supported = True
         self._node_state: int | None = None
@@ -400,8 +402,9 @@ class CanAmplifier(Amplifier):
     def status(self) -> AmplifierStatus:
         """The latest status of every channel; never raises. ``extra`` holds ``node_id``,
         ``status_age_s`` (per channel), ``limit_active``, ``bus_errors``, ``error_passive``,
-        ``retries``, ``frames_tx``, ``frames_rx``, ``node_state``, ``fault_reason`` (a sentence
-        or ``None``) and ``fault_events`` (list of :class:`FaultEvent`)."""
+        ``retries``, ``timeout_rechecks``, ``frames_tx``, ``frames_rx``, ``node_state``,
+        ``fault_reason`` (a sentence or ``None``) and ``fault_events`` (list of
+        :class:`FaultEvent`)."""
         now = time.monotonic()
         with self._lock:
             faults = [Fault(a | b) for a, b in zip(self._node_faults, self._driver_faults,
@@ -420,6 +423,7 @@ class CanAmplifier(Amplifier):
                     "bus_errors": self.counters["bus_errors"],
                     "error_passive": self._error_passive,
                     "retries": self.counters["retries"],
+                    "timeout_rechecks": self.counters["timeout_rechecks"],
                     "frames_tx": self.counters["frames_tx"],
                     "frames_rx": self.counters["frames_rx"],
                     "node_state": self._node_state,
@@ -648,25 +652,8 @@ class CanAmplifier(Amplifier):
         next_state_check = next_heartbeat
         while not self._stop.is_set():
             timeout = max(0.0, min(0.01, next_heartbeat - time.monotonic()))
-            try:
-                msg = self.bus.recv(timeout=timeout)
-                for _ in range(MAX_FRAMES_PER_PASS):
-                    if msg is None:
-                        break
-                    self._receive(msg)
-                    msg = self.bus.recv(timeout=0.0)
-                if msg is not None:
-                    self._receive(msg)
-            except can.CanError as exc:
-                with self._lock:
-                    self.counters["bus_errors"] += 1
-                if self._stop.is_set():
-                    break
-                self._trip(Fault.BUS_OFF, None, f"receiving failed: {exc}")
-                time.sleep(0.01)
-            except Exception as exc:  # supervision must outlive any bad frame: trip, go on
-                self._trip(Fault.COMMAND_FAILED, None,
-                           f"supervision failed on a received frame: {exc!r}")
+            if not self._read_bus(timeout):
+                break
             now = time.monotonic()
             if now >= next_heartbeat:
                 if self._heartbeat_on:
@@ -676,7 +663,38 @@ class CanAmplifier(Amplifier):
                 next_state_check = now + 0.05
                 self._check_bus_state()
             if self._connected.is_set() and self._fault_event is None:
-                self._check_timeouts(now)
+                if self._check_timeouts(now, trip=False):
+                    # This thread may itself have been held (another thread of the process
+                    # holding the interpreter) between reading the bus and this check: read what
+                    # came meanwhile before calling the node silent.
+                    self.counters["timeout_rechecks"] += 1
+                    if not self._read_bus(0.0):
+                        break
+                    self._check_timeouts(time.monotonic())
+
+    def _read_bus(self, timeout: float) -> bool:
+        """Take the frames on the bus (waiting up to ``timeout`` s for the first, at most
+        :data:`MAX_FRAMES_PER_PASS`); ``False`` when the driver is stopping."""
+        try:
+            msg = self.bus.recv(timeout=timeout)
+            for _ in range(MAX_FRAMES_PER_PASS):
+                if msg is None:
+                    break
+                self._receive(msg)
+                msg = self.bus.recv(timeout=0.0)
+            if msg is not None:
+                self._receive(msg)
+        except can.CanError as exc:
+            with self._lock:
+                self.counters["bus_errors"] += 1
+            if self._stop.is_set():
+                return False
+            self._trip(Fault.BUS_OFF, None, f"receiving failed: {exc}")
+            time.sleep(0.01)
+        except Exception as exc:  # supervision must outlive any bad frame: trip, go on
+            self._trip(Fault.COMMAND_FAILED, None,
+                       f"supervision failed on a received frame: {exc!r}")
+        return True
 
     def _check_bus_state(self) -> None:
         """Bus-off as the interface reports it (``bus.state``, where the interface knows it)."""
@@ -693,11 +711,16 @@ class CanAmplifier(Amplifier):
         if state is can.BusState.ERROR:
             self._trip(Fault.BUS_OFF, None, "the CAN controller reports bus-off")
 
-    def _check_timeouts(self, now: float) -> None:
+    def _check_timeouts(self, now: float, trip: bool = True) -> bool:
+        """Whether a channel's status or the node heartbeat is overdue at ``now``; with ``trip``,
+        end the run on it."""
         with self._lock:
             age = now - self._last_status
             late = np.flatnonzero(age > self.status_timeout_s)
             heartbeat_age = now - (self._last_heartbeat or now)
+        overdue = bool(late.size) or heartbeat_age > self.heartbeat_timeout_s
+        if not trip or not overdue:
+            return overdue
         if late.size:
             i = int(late[0])
             self._trip(
@@ -711,6 +734,7 @@ class CanAmplifier(Amplifier):
                 f"no node heartbeat for {heartbeat_age * 1e3:.0f} ms (timeout "
                 f"{self.heartbeat_timeout_s * 1e3:.0f} ms)",
             )
+        return True
 
     def _send_heartbeat(self) -> None:
         self._heartbeat_counter = (self._heartbeat_counter + 1) % 256
