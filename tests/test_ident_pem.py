@@ -1,6 +1,7 @@
 """PEM: analytic Jacobian, measured robot-arm data, prediction focus, stability, modal views."""
 
 import importlib
+import warnings
 from pathlib import Path
 
 import control
@@ -226,3 +227,73 @@ def test_modal_filter_matches_python_control_simulations():
         sv = control.ss(F, V[:, [i]], C, 0, 1.0)
         np.testing.assert_allclose(Rv[0, :, i], control.forced_response(sv, U=s).outputs,
                                    atol=1e-12)
+
+
+def _free_oscillation_record(zeta_free: float, n: int = 4000, seed: int = 7):
+    """A driven mode (6 Hz, 2 % damping) plus a 17.9 Hz mode that only its initial state sets
+    ringing, with damping ``zeta_free``: data that push the second mode's decay towards zero."""
+    dsys = control.c2d(modal_statespace([6.0, 17.9], [0.02, zeta_free], [[50.0], [0.0]],
+                                        [[1.0, 1.0]]), 0.005)
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 1))
+    x0 = np.zeros(dsys.nstates)
+    x0[2:] = [0.05, 0.0]  # the free mode's states (q, q')
+    y = control.forced_response(dsys, U=u.T, X0=x0).outputs.reshape(-1, 1)
+    y = y + 0.01 * y.std() * rng.normal(size=y.shape)
+    return IdData(u, y, 0.005)
+
+
+def test_a_mode_the_data_do_not_damp_ends_at_the_floor_and_is_reported():
+    data = _free_oscillation_record(0.0)
+    with pytest.warns(UserWarning, match=r"17\.9 Hz"):
+        res = pem(data, 4, focus="simulation")
+    (mode,) = res.modes_at_bound()
+    assert mode.frequency_hz == pytest.approx(17.9, rel=1e-3)
+    assert mode.damping_ratio == pytest.approx(pem_module.MIN_DAMPING, rel=1e-2)
+    driven = [m for m in res.modal_table() if abs(m.frequency_hz - 6.0) < 0.1]
+    assert len(driven) == 1 and driven[0].damping_ratio == pytest.approx(0.02, rel=0.05)
+    assert res.bound_states.size == 2
+
+
+@pytest.mark.parametrize("zeta_true", [1e-3, 5e-3])
+def test_the_floor_does_not_bias_a_lightly_damped_mode_above_it(zeta_true):
+    data = _free_oscillation_record(zeta_true)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = pem(data, 4, focus="simulation")
+    free = [m for m in res.modal_table() if abs(m.frequency_hz - 17.9) < 0.1]
+    assert len(free) == 1 and free[0].damping_ratio == pytest.approx(zeta_true, rel=0.05)
+    assert res.modes_at_bound() == []
+    # a floor above the truth binds: the mode sits exactly at it and is reported
+    with pytest.warns(UserWarning, match="minimum damping"):
+        floored = pem(data, 4, focus="simulation", min_damping=4 * zeta_true)
+    (mode,) = floored.modes_at_bound()
+    assert mode.damping_ratio == pytest.approx(4 * zeta_true, rel=1e-2)
+
+
+def test_floor_derivatives_match_finite_differences(monkeypatch):
+    """The analytic Jacobian with a floor that matters (5 % damping floor on a 4th-order
+    model)."""
+    sys, K = innovations_system()
+    data, _ = innovations_record(sys, K, 400, 0.3, 3)
+    seen = _capture_problem(monkeypatch)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # modes may end at so high a floor
+        pem(data, 6, focus="simulation", max_evaluations=2, min_damping=0.05)
+    x0 = seen["x0"]
+    jac = seen["jac"](x0)
+    num = np.empty_like(jac)
+    for i in range(x0.size):
+        h = 1e-6 * max(1.0, abs(x0[i]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        num[:, i] = (seen["fun"](xp) - seen["fun"](xm)) / (2 * h)
+    assert np.max(np.abs(jac - num)) < 1e-6 * np.max(np.abs(jac))
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, "x", None])
+def test_min_damping_is_checked(bad):
+    data = IdData(np.zeros((200, 1)), np.zeros(200), 1.0)
+    with pytest.raises(ValueError, match="min_damping"):
+        pem(data, 2, min_damping=bad)

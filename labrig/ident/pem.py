@@ -8,11 +8,16 @@ output-error model), by Levenberg-Marquardt or trust-region reflective least squ
 
 Parameterisation. ``A`` is kept in real block-diagonal modal form: each complex pair
 ``exp((sigma +- i omega_d) dt)`` is a 2 x 2 block parameterised by ``log(omega_d dt)`` and
-``log(-sigma dt)``, each real pole ``+-exp(-exp(q))`` by ``q``. This is (i) well conditioned for
+``log(-sigma dt - c omega_d dt)``, each real pole ``+-exp(-d - exp(q))`` by ``q``, where the
+floors ``c = zeta_min / sqrt(1 - zeta_min^2)`` and ``d = 2 pi zeta_min / N`` (``N`` samples) keep
+every pair's damping ratio at or above ``min_damping`` and every real pole's time constant below
+``N / (2 pi zeta_min)`` samples. This is (i) well conditioned for
 lightly damped modes: each parameter moves one mode, by a relative amount, whereas the
 coefficients of an observable-canonical form determine closely spaced poles near ``z = 1`` with a
 sensitivity that grows like the inverse of the pole spacing to the power of the order (Wilkinson);
-(ii) stable by construction, since every pole has ``|z| < 1`` for any parameter value; (iii)
+(ii) stable with a margin by construction, since every pole has ``|z| <= exp(-c omega_d dt) < 1``
+for any parameter value (without the floor the decay of a mode the data do not damp runs to zero,
+a pole on the unit circle to machine precision); (iii)
 physically readable (frequency and damping of each mode). The redundancy ``B -> T^-1 B, C -> C T``
 with ``T`` commuting with a block is removed by fixing the entries of ``C`` of each mode in its
 best-observed output (``[1, 0]`` for a pair, ``1`` for a real pole). ``B``, the other entries of
@@ -24,6 +29,7 @@ the predictor ``A - K C`` unstable are rejected.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass, field
 
 import control
@@ -42,12 +48,14 @@ from labrig.ident.subspace import (
     n4sid,
 )
 
-__all__ = ["PemResult", "initial_estimate", "pem"]
+__all__ = ["MIN_DAMPING", "PemResult", "initial_estimate", "pem"]
 
 
 # Modal parameters are logarithms; above this (|z| < exp(-40), angle 40 rad) a pole is pinned:
 # it is a pure delay for any practical purpose, and exp() must not overflow.
 _MAX_LOG = np.log(40.0)
+#: Default floor of a pole pair's damping ratio in :func:`pem` (see its ``min_damping``).
+MIN_DAMPING = 1e-4
 # Samples used to place the residual modes of a band start (linear least squares per candidate).
 _PLACEMENT_SAMPLES = 10_000
 
@@ -72,6 +80,9 @@ class PemResult:
         band_hz: (low, high) band of the data's excitation given to :func:`pem`, or ``None``.
         residual_states: indices of the states that carry the residual dynamics of modes outside
             ``band_hz`` (empty without a band); see :func:`initial_estimate`.
+        min_damping: the damping-ratio floor of every pole pair given to :func:`pem`.
+        bound_states: indices of the states whose mode ended at that floor (its damping is the
+            bound's, not an estimate); see :meth:`modes_at_bound`.
     """
 
     sys: control.StateSpace
@@ -85,6 +96,8 @@ class PemResult:
     noise_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     band_hz: tuple[float, float] | None = None
     residual_states: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    min_damping: float = 0.0
+    bound_states: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     def continuous(self) -> control.StateSpace:
         """Continuous-time equivalent of ``sys`` (zero-order hold), see :func:`d2c`."""
@@ -103,6 +116,21 @@ class PemResult:
         """Poles of the ``residual_states``: not modes the data resolve, but the in-band effect of
         the modes outside ``band_hz`` (empty without a band)."""
         return _block_modes(self.sys, self.residual_states)
+
+    def modes_at_bound(self) -> list[Mode]:
+        """Modes whose damping ratio sits at the ``min_damping`` floor (a pair) or whose decay
+        sits at the real-pole floor: the data did not determine their damping. Empty when every
+        mode's damping is an estimate.
+
+        Examples
+        --------
+        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+        >>> pem(data, 2, focus="simulation").modes_at_bound()
+        []
+        """
+        return _block_modes(self.sys, self.bound_states)
 
 
 def _block_modes(sys: control.StateSpace, states: np.ndarray) -> list[Mode]:
@@ -125,6 +153,7 @@ class _Structure:
     feedthrough: bool
     with_k: bool
     with_x0: bool
+    floor: tuple[float, float] = (0.0, 0.0)  # (c: pair decay per unit angle, d: real decay)
     c_free: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -149,30 +178,83 @@ class _Structure:
 
 
 def _modal_matrices(theta_modal: np.ndarray, st: _Structure):
-    """A and its derivatives: list of (state slice, d A_block / d p) per modal parameter."""
+    """A and its derivatives: list of (state slice, d A_block / d p) per modal parameter.
+
+    A pair's decay per sample is ``c theta + exp(p)`` and a real pole's ``d + exp(p)`` (the
+    floors ``st.floor``), so no parameter value reaches the minimum damping."""
     A = np.zeros((st.nx, st.nx))
     derivs = []
     pos = 0
+    c_floor, d_floor = st.floor
     for (start, size), sign in zip(st.blocks, st.signs, strict=True):
         sl = slice(start, start + size)
         if size == 2:
             theta = np.exp(min(theta_modal[pos], _MAX_LOG))
-            decay = np.exp(min(theta_modal[pos + 1], _MAX_LOG))
-            mu = np.exp(-decay - 1j * theta)
+            excess = np.exp(min(theta_modal[pos + 1], _MAX_LOG))
+            mu = np.exp(-(c_floor * theta + excess) - 1j * theta)
             A[sl, sl] = _pair_block(mu)
-            derivs.append((sl, _pair_block(mu * (-1j * theta))
+            derivs.append((sl, _pair_block(mu * (-(1j + c_floor) * theta))
                            if theta_modal[pos] < _MAX_LOG else np.zeros((2, 2))))
-            derivs.append((sl, _pair_block(mu * (-decay))
+            derivs.append((sl, _pair_block(mu * (-excess))
                            if theta_modal[pos + 1] < _MAX_LOG else np.zeros((2, 2))))
             pos += 2
         else:
-            decay = np.exp(min(theta_modal[pos], _MAX_LOG))
-            lam = sign * np.exp(-decay)
+            excess = np.exp(min(theta_modal[pos], _MAX_LOG))
+            lam = sign * np.exp(-(d_floor + excess))
             A[sl, sl] = lam
-            derivs.append((sl, np.array([[lam * (-decay) if theta_modal[pos] < _MAX_LOG
+            derivs.append((sl, np.array([[lam * (-excess) if theta_modal[pos] < _MAX_LOG
                                           else 0.0]])))
             pos += 1
     return A, derivs
+
+
+def _damping_floor(min_damping: float, n_samples: int) -> tuple[float, float]:
+    """``(c, d)``: a pair's decay per sample is at least ``c`` times its angle per sample (damping
+    ratio ``min_damping``), a real pole's at least ``d = 2 pi min_damping / n_samples`` (the
+    damping of a mode at the lowest frequency the record resolves, one cycle per record)."""
+    return (min_damping / np.sqrt(1.0 - min_damping**2),
+            2.0 * np.pi * min_damping / max(n_samples, 1))
+
+
+def _to_excess(modal: np.ndarray, blocks, floor: tuple[float, float]) -> np.ndarray:
+    """Natural modal parameters (``log`` of the decay per sample) to the parameters above the
+    floor; a start below it (or at it) is lifted to 1.5 times the floor's decay."""
+    out = modal.copy()
+    c_floor, d_floor = floor
+    pos = 0
+    for _start, size in blocks:
+        i = pos + size - 1  # the decay parameter
+        base = c_floor * np.exp(modal[pos]) if size == 2 else d_floor
+        if base > 0:
+            out[i] = np.log(max(np.exp(modal[i]) - base, 0.5 * base))
+        pos += size
+    return out
+
+
+def _to_natural(modal: np.ndarray, blocks, floor: tuple[float, float]) -> np.ndarray:
+    """Inverse of :func:`_to_excess`: ``log`` of each block's decay per sample."""
+    out = modal.copy()
+    c_floor, d_floor = floor
+    pos = 0
+    for _start, size in blocks:
+        i = pos + size - 1
+        base = c_floor * np.exp(min(modal[pos], _MAX_LOG)) if size == 2 else d_floor
+        out[i] = np.log(base + np.exp(min(modal[i], _MAX_LOG)))
+        pos += size
+    return out
+
+
+def _at_floor(modal: np.ndarray, blocks, floor: tuple[float, float],
+              rtol: float = 1e-3) -> list[int]:
+    """Indices of the blocks whose decay exceeds the floor by less than ``rtol`` of it."""
+    c_floor, d_floor = floor
+    hits, pos = [], 0
+    for b, (_start, size) in enumerate(blocks):
+        base = c_floor * np.exp(min(modal[pos], _MAX_LOG)) if size == 2 else d_floor
+        if base > 0 and np.exp(min(modal[pos + size - 1], _MAX_LOG)) < rtol * base:
+            hits.append(b)
+        pos += size
+    return hits
 
 
 def _pair_block(mu: complex) -> np.ndarray:
@@ -544,6 +626,7 @@ def pem(
     max_evaluations: int = 200,
     tolerance: float = 1e-6,
     band_hz: tuple[float, float] | None = None,
+    min_damping: float = MIN_DAMPING,
 ) -> PemResult:
     """Prediction error estimate of ``x+ = A x + B u + K e, y = C x + D u + e`` of order ``nx``.
 
@@ -578,6 +661,21 @@ def pem(
             damping ratio is held at its start, since data without excitation near a resonance
             carry no information about its damping. A pair that ends outside the band joins
             them. The modal table lists the other modes.
+        min_damping: the smallest damping ratio a pole pair may take (default ``MIN_DAMPING``,
+            1e-4, far below the 0.3-2 % of the lab's structures); real poles keep a decay of at
+            least ``2 pi min_damping`` per record length. Without a floor the decay of a mode
+            the data do not damp (a disturbance line, an unexcited mode) can run to zero, a pole
+            on the unit circle that no simulator or design can use. Modes that end at the floor
+            are listed by :meth:`PemResult.modes_at_bound` and a warning names them. ``0``
+            keeps only ``|z| < 1``.
+
+    Which focus: ``"prediction"`` (the default, MATLAB's ``ssest``/``pem`` default) when the
+    model's one-step predictions matter or the output noise is coloured (residual tests need
+    it). ``"simulation"`` when the model will be *simulated* without measured outputs, as a
+    simulator plant or a design model is, and on records where the noise model can absorb
+    unmodelled dynamics: on lightly damped measured data it often fits validation records
+    better (figures for DaISy's CD-player arm and wing flutter records in
+    ``tests/test_ident_daisy.py``).
 
     Returns:
         A :class:`PemResult`.
@@ -598,6 +696,13 @@ def pem(
         raise ValueError(f"focus must be 'prediction' or 'simulation', got {focus!r}")
     if method not in ("auto", "lm", "trf", "trf-lsmr"):
         raise ValueError(f"method must be 'auto', 'lm', 'trf' or 'trf-lsmr', got {method!r}")
+    try:
+        min_damping = float(min_damping)
+    except (TypeError, ValueError):
+        raise ValueError(f"min_damping must be a damping ratio in [0, 1), got "
+                         f"{min_damping!r}") from None
+    if not 0.0 <= min_damping < 1.0:
+        raise ValueError(f"min_damping must be a damping ratio in [0, 1), got {min_damping!r}")
     band = None if band_hz is None else _check_band(band_hz, data)
     if init is None:
         init = initial_estimate(data, int(nx), horizon=horizon, weighting=weighting,
@@ -613,15 +718,17 @@ def pem(
     u, y = data.u / su, data.y / sy
     ny, nu = data.n_outputs, data.n_inputs
 
-    T, blocks, signs, modal0 = _to_modal(np.asarray(init.sys.A))
-    residual, tied = _residual_blocks(modal0, blocks, signs, band, data.dt)
+    T, blocks, signs, natural0 = _to_modal(np.asarray(init.sys.A))
+    residual, tied = _residual_blocks(natural0, blocks, signs, band, data.dt)
+    floor = _damping_floor(min_damping, data.n_samples)
+    modal0 = _to_excess(natural0, blocks, floor)
     C0 = (np.asarray(init.sys.C) / sy[:, None]) @ T
     st0 = _Structure(blocks, signs, [0] * len(blocks), nx, nu, ny, feedthrough, False,
-                     estimate_x0)
+                     estimate_x0, floor)
     Am = _modal_matrices(modal0, st0)[0]
     B0, D0, x00 = regress_bdx0(Am, C0, u, y, feedthrough=feedthrough, estimate_x0=estimate_x0)
     C0, B0, _, x00, gauge = _gauge_fix(C0, B0, np.zeros((nx, ny)), x00, blocks)
-    st_oe = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, False, estimate_x0)
+    st_oe = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, False, estimate_x0, floor)
     options = dict(method=method, tolerance=tolerance, max_evaluations=int(max_evaluations),
                    tied=tied)
     theta0 = _pack(st_oe, modal0, B0, C0, D0, None, x00)
@@ -633,7 +740,7 @@ def pem(
         A, _, B, C, D, _, x0 = _unpack(theta, st_oe)
         K0 = _stable_predictor_gain(
             A, C, _innovations_gain(A, B, C, D, x0, u, y, ar_order=2 * init.horizon[0]))
-        st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0)
+        st = _Structure(blocks, signs, gauge, nx, nu, ny, feedthrough, True, estimate_x0, floor)
         # the predictor must also pass the filter's own checks (radius below 1 - 1e-10, modes
         # not close to defective); K = 0 always does (A is the output-error optimum's)
         check = _Problem(u, y, st)
@@ -662,12 +769,23 @@ def pem(
     e_units = e * sy[None, :]
     cov = e_units.T @ e_units / e_units.shape[0]
     if band is not None:  # a pair that left the band is not supported by the data either
-        final, _ = _residual_blocks(theta[:st.n_modal], blocks, signs, band, data.dt)
+        final, _ = _residual_blocks(_to_natural(theta[:st.n_modal], blocks, floor), blocks,
+                                    signs, band, data.dt)
         residual = [a or b for a, b in zip(residual, final, strict=True)]
     states = [i for (start, size), r in zip(blocks, residual, strict=True) if r
               for i in range(start, start + size)]
-    return PemResult(sys, K / sy[None, :], x0, prob.history, init, focus, str(sol.message),
-                     int(sol.njev or 0), cov, band, np.array(states, dtype=int))
+    at_floor = [b for b in _at_floor(theta[:st.n_modal], blocks, floor) if not residual[b]]
+    bound = [i for b in at_floor for i in range(blocks[b][0], blocks[b][0] + blocks[b][1])]
+    result = PemResult(sys, K / sy[None, :], x0, prob.history, init, focus, str(sol.message),
+                       int(sol.njev or 0), cov, band, np.array(states, dtype=int), min_damping,
+                       np.array(bound, dtype=int))
+    if bound:
+        where = ", ".join(f"{m.frequency_hz:.4g} Hz" for m in result.modes_at_bound())
+        warnings.warn(f"pem: {len(at_floor)} mode(s) ended at the minimum damping "
+                      f"(min_damping = {min_damping:g}): {where}; the data do not determine "
+                      "their damping (an unexcited mode, a disturbance line or too high an "
+                      "order)", UserWarning, stacklevel=2)
+    return result
 
 
 def _residual_blocks(modal0: np.ndarray, blocks, signs, band, dt: float):
