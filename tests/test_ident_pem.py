@@ -1,6 +1,5 @@
 """PEM: analytic Jacobian, measured robot-arm data, prediction focus, stability, modal views."""
 
-import importlib
 import warnings
 from pathlib import Path
 
@@ -10,9 +9,9 @@ import pytest
 from test_ident_subspace import innovations_record, innovations_system
 
 from labrig.ident import IdData, d2c, modal_statespace, modal_table, n4sid, pem
+from labrig.ident import prediction_error as pem_module
 from labrig.ident.validation import compare, residual_test
 
-pem_module = importlib.import_module("labrig.ident.pem")  # the package's `pem` is the function
 ROBOT_ARM = Path(__file__).parent / "data" / "robot_arm.dat"
 
 

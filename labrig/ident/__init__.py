@@ -13,13 +13,14 @@ Typical use (MATLAB's ``n4sid`` / ``ssest`` / ``compare`` / ``resid``)::
     banded = ident.pem(est, 14, band_hz=(3, 600))  # modes in the excited band + residual modes
     banded.modal_table(), banded.residual_modes()  # the two apart
 
-``labrig.ident.pem`` names the function; reach the module with
-``importlib.import_module("labrig.ident.pem")``.
+Modules: ``data`` (records), ``signals`` (excitations), ``subspace`` (N4SID/MOESP),
+``prediction_error`` (PEM), ``validation``, ``modal`` (modal views); the estimators are
+functions of the same short names (``n4sid``, ``pem``) at the package level.
 """
 
 from labrig.ident.data import IdData
 from labrig.ident.modal import Mode, d2c, modal_statespace, modal_table
-from labrig.ident.pem import PemResult, initial_estimate, pem
+from labrig.ident.prediction_error import MIN_DAMPING, PemResult, initial_estimate, pem
 from labrig.ident.signals import (
     Excitation,
     check_limits,
@@ -47,6 +48,7 @@ __all__ = [
     "Excitation",
     "FrequencyCheck",
     "IdData",
+    "MIN_DAMPING",
     "Mode",
     "PemResult",
     "ResidualTest",
