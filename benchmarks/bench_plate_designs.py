@@ -31,6 +31,7 @@ import numpy as np
 
 from labrig.calibration import find_calibration, load_calibration
 from labrig.models import plant_from_calibration
+from labrig.sampled import latency_plant, modulus_margin_plant
 from labrig.synthesis import augmented_plant, hinfstruct, lft, performance_weight
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,13 +63,13 @@ def main(workers: int) -> None:
     t0 = time.perf_counter()
     G = plant_from_calibration(table, cal.path)
     G = control.ss(G.A, G.B, G.C, G.D, inputs=pc.ACTUATORS, outputs=pc.SENSORS)
-    Gz = pc._discrete_with_latency(G, dt)
+    Gz = latency_plant(G, dt)
     aug = augmented_plant(Gz, pc.ACTUATORS, pc.SENSORS,
                           {pc.CENTRE: control.c2d(performance_weight(), dt, "tustin")},
                           disturbances=[pc.DISTURBANCE],
                           control_penalty={a: pc.RHO for a in pc.ACTUATORS}, noise=pc.NOISE_V)
     P, nmeas, ncon = aug.P, aug.nmeas, aug.ncon
-    margin_plant = pc._sensitivity_plant(Gz, pc.MODULUS_MARGIN)
+    margin_plant = modulus_margin_plant(Gz, pc.MODULUS_MARGIN)
     print(f"plate design model: {G.nstates} states ({pc.DESIGN_MODES} modes), sampled at "
           f"{1 / dt:g} Hz; generalised plant {P.nstates} states "
           f"({time.perf_counter() - t0:.1f} s to build)")

@@ -106,6 +106,13 @@ from labrig.experiment import Experiment, add_run_arguments
 from labrig.loop import run_loop
 from labrig.models import plant_from_calibration
 from labrig.rig import Rig
+from labrig.sampled import (
+    latency_plant,
+    loop_noise_rms,
+    loop_stability,
+    modulus_margin_plant,
+    simulate_loop,
+)
 from labrig.synthesis import (
     Decentralized,
     Distributed,
@@ -208,13 +215,13 @@ def main(argv: list[str] | None = None) -> int:
                      reduction=dict(plant_table.get("reduction") or {}, n_modes=design_modes))
         G = plant_from_calibration(table, cal.path)
         G = control.ss(G.A, G.B, G.C, G.D, inputs=ACTUATORS, outputs=SENSORS)
-        Gz = _discrete_with_latency(G, dt)
+        Gz = latency_plant(G, dt)
         Wp = control.c2d(performance_weight(), dt, "tustin")
         aug = augmented_plant(Gz, ACTUATORS, SENSORS, {CENTRE: Wp},
                               disturbances=[DISTURBANCE],
                               control_penalty={a: RHO for a in ACTUATORS}, noise=NOISE_V)
         P, nmeas, ncon = aug.P, aug.nmeas, aug.ncon
-        margin_plant = _sensitivity_plant(Gz, MODULUS_MARGIN)
+        margin_plant = modulus_margin_plant(Gz, MODULUS_MARGIN)
         run.save_model("design_plant", G, modes=design_modes)
         run.save_model("generalised_plant", P, nmeas=nmeas, ncon=ncon)
         zero = control.ss(np.zeros((0, 0)), np.zeros((0, nmeas)), np.zeros((ncon, 0)),
@@ -297,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         pulse[:PULSE_SAMPLES, ACTUATORS.index(DISTURBANCE)] = PULSE_V
         predicted = {}
         for name in rows:
-            predicted[name] = _simulate(Gz, laws.get(name), pulse)
+            predicted[name] = simulate_loop(Gz, laws.get(name), pulse)
         t_settle = np.arange(n_settle) * dt
         centre = SENSORS.index(CENTRE)
         metrics = {}
@@ -318,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         excitation = pulse[:n_rig] if n_rig <= n_settle else np.vstack(
             [pulse, np.zeros((n_rig - n_settle, len(ACTUATORS)))])
         truth = rig.measured_plant  # the simulator's own model (None on hardware)
-        Gz_rig = None if truth is None else _discrete_with_latency(
+        Gz_rig = None if truth is None else latency_plant(
             control.ss(truth.A, truth.B, truth.C, truth.D, inputs=list(truth.input_labels),
                        outputs=list(truth.output_labels)), dt)
         measured_rms, predicted_rms, rig_model_rms, clamps, late = {}, {}, {}, {}, {}
@@ -331,8 +338,8 @@ def main(argv: list[str] | None = None) -> int:
         rig_traces = {}
         # stability and modulus margin of the sampled loops, with the design model and with the
         # rig's model (its spillover modes): a law unstable with either is never applied
-        stability = {name: _sampled_stability(Gz, laws.get(name)) for name in rows}
-        stability_rig = {name: (_sampled_stability(Gz_rig, laws.get(name)) if Gz_rig is not None
+        stability = {name: loop_stability(Gz, laws.get(name)) for name in rows}
+        stability_rig = {name: (loop_stability(Gz_rig, laws.get(name)) if Gz_rig is not None
                                 else (float("nan"), float("nan"))) for name in rows}
         radius = {name: max(stability[name][0], np.nan_to_num(stability_rig[name][0]))
                   for name in rows}
@@ -355,17 +362,17 @@ def main(argv: list[str] | None = None) -> int:
             res_loop = run_loop(rig, ctl, n_samples=n_rig, excitation=excitation,
                                 switch_on_s=None if ctl is None else 0.0)
             y_meas = res_loop.sensor(CENTRE)
-            y_pred = _simulate(Gz, Kz, excitation)[0][:, centre]
+            y_pred = simulate_loop(Gz, Kz, excitation)[0][:, centre]
             measured_rms[name] = analysis.rms(y_meas)
             predicted_rms[name] = float(np.hypot(analysis.rms(y_pred),
-                                                 _noise_rms(Gz, Kz, noise_rms, centre)))
+                                                 loop_noise_rms(Gz, Kz, noise_rms, centre)))
             y_rig = np.full_like(y_meas, np.nan)
             if Gz_rig is None:
                 rig_model_rms[name] = float("nan")
             else:
-                y_rig = _simulate(Gz_rig, Kz, excitation)[0][:, centre]
+                y_rig = simulate_loop(Gz_rig, Kz, excitation)[0][:, centre]
                 rig_model_rms[name] = float(np.hypot(analysis.rms(y_rig),
-                                                     _noise_rms(Gz_rig, Kz, noise_rms, centre)))
+                                                     loop_noise_rms(Gz_rig, Kz, noise_rms, centre)))
             clamps[name] = int(sum(res_loop.clamped.values()))
             late[name] = res_loop.late_samples
             rig_traces[name] = (y_meas, y_pred, y_rig, float(np.max(np.abs(res_loop.actuators[
@@ -539,90 +546,6 @@ def _values_text(res, summary: bool = False) -> str:
         else:
             parts.append(f"{key} = [{', '.join(f'{x:.6g}' for x in v)}]")
     return (", " if summary else "; ").join(parts)
-
-
-def _discrete_with_latency(G: control.StateSpace, dt: float) -> control.StateSpace:
-    """The plant as the loop sees it: zero-order hold at ``dt`` and one sample of delay on every
-    input (the command computed from sample k reaches the patches at tick k + 1)."""
-    Gz = control.c2d(G, dt, "zoh")
-    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
-    n, m = B.shape
-    Ad = np.block([[A, B], [np.zeros((m, n)), np.zeros((m, m))]])
-    Bd = np.vstack([np.zeros((n, m)), np.eye(m)])
-    Cd = np.hstack([C, D])
-    return control.ss(Ad, Bd, Cd, np.zeros((C.shape[0], m)), dt, inputs=ACTUATORS,
-                      outputs=SENSORS)
-
-
-def _sensitivity_plant(Gz: control.StateSpace, margin: float) -> control.StateSpace:
-    """Generalised plant of the margin requirement: inputs ``[d; u]`` (a disturbance on each
-    reading, the commands), outputs ``[margin (Gz u + d); Gz u + d]``, so that its closed loop
-    with ``u = K y`` is ``margin (I - Gz K)^-1``: norm at most 1 exactly when the modulus margin
-    ``1 / ||(I - Gz K)^-1||_inf`` is at least ``margin``."""
-    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
-    n_y, n_u = D.shape
-    eye = np.eye(n_y)
-    return control.ss(A, np.hstack([np.zeros((A.shape[0], n_y)), B]),
-                      np.vstack([margin * C, C]),
-                      np.block([[margin * eye, margin * D], [eye, D]]), Gz.dt,
-                      inputs=[f"d_{y}" for y in SENSORS] + ACTUATORS,
-                      outputs=[f"z_{y}" for y in SENSORS] + SENSORS)
-
-
-def _sampled_stability(Gz: control.StateSpace,
-                       Kz: control.StateSpace | None) -> tuple[float, float]:
-    """Spectral radius of the sampled loop of ``Gz`` (sensors from commands, with the latency)
-    and the law ``Kz`` (``u = Kz y``), and its modulus margin ``1 / ||(I - Gz Kz)^-1||_inf`` over
-    the unit circle: the smallest distance of the return difference ``I - Gz Kz`` to a singular
-    matrix (``inf`` for the open loop)."""
-    if Kz is None:
-        A = np.asarray(Gz.A, float)
-        return float(np.max(np.abs(np.linalg.eigvals(A)))), float("inf")
-    loop = analysis.closed_loop(Gz, Kz)
-    radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(loop.A, float)))))
-    if radius >= 1.0:
-        return radius, 0.0
-    eye = control.ss(np.zeros((0, 0)), np.zeros((0, Gz.noutputs)), np.zeros((Gz.noutputs, 0)),
-                     np.eye(Gz.noutputs), Gz.dt)
-    sensitivity = control.feedback(eye, control.series(Kz, Gz), sign=1)
-    return radius, 1.0 / _norm(sensitivity)
-
-
-def _simulate(Gz: control.StateSpace, Kz: control.StateSpace | None,
-              excitation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sensors (n, 25) and controller commands (n, 25) for an excitation (n, 25) added to the
-    commands, from rest."""
-    loop = Gz if Kz is None else analysis.closed_loop(Gz, Kz)
-    A, B, C, D = (np.asarray(M, float) for M in (loop.A, loop.B, loop.C, loop.D))
-    x = np.zeros(A.shape[0])
-    out = np.empty((excitation.shape[0], C.shape[0]))
-    for k, w in enumerate(excitation):
-        out[k] = C @ x + D @ w
-        x = A @ x + B @ w
-    y = out[:, :len(SENSORS)]
-    u = out[:, len(SENSORS):] if Kz is not None else np.zeros_like(y)
-    return y, u
-
-
-def _noise_rms(Gz: control.StateSpace, Kz: control.StateSpace | None, noise_rms: np.ndarray,
-               sensor: int) -> float:
-    """RMS at one reading of white sensor noise (``noise_rms`` (25,) V) in the sampled loop: the
-    noise adds to the readings the controller sees, so it also drives the plate; stationary
-    variance from the discrete Lyapunov equation ``X = A X A' + B S B'``."""
-    import scipy.linalg
-
-    n_s = len(SENSORS)
-    A, B, C, D = (np.asarray(M, float) for M in (Gz.A, Gz.B, Gz.C, Gz.D))
-    plant = control.ss(A, np.hstack([B, np.zeros((A.shape[0], n_s))]), C,
-                       np.hstack([D, np.eye(n_s)]), Gz.dt,
-                       inputs=ACTUATORS + [f"n_{s}" for s in SENSORS], outputs=SENSORS)
-    loop = plant if Kz is None else analysis.closed_loop(plant, Kz)
-    Bn = np.asarray(loop.B, float)[:, len(ACTUATORS):]
-    Cn = np.asarray(loop.C, float)[sensor]
-    Dn = np.asarray(loop.D, float)[sensor, len(ACTUATORS):]
-    S = np.diag(noise_rms**2)
-    X = scipy.linalg.solve_discrete_lyapunov(np.asarray(loop.A, float), Bn @ S @ Bn.T)
-    return float(np.sqrt(Cn @ X @ Cn + Dn @ S @ Dn))
 
 
 def design_options(max_iterations: int = MAX_ITERATIONS,

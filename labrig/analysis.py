@@ -23,6 +23,28 @@ from typing import NamedTuple
 import control
 import numpy as np
 
+from labrig.sampled import channel_index as _index
+from labrig.sampled import closed_loop, loop_sensitivity
+
+__all__ = [
+    "ImpulseMetrics",
+    "Mode",
+    "ModeMatch",
+    "Reduction",
+    "amplitude_at",
+    "bode_data",
+    "closed_loop",
+    "frequency_shifts",
+    "impulse_metrics",
+    "loop_sensitivity",
+    "match_modes",
+    "modal_table",
+    "reduction",
+    "rms",
+    "spectrum_ratio",
+    "whole_period_window",
+]
+
 
 def whole_period_window(n_samples: int, sample_rate_hz: float, frequency_hz: float) -> int:
     """Samples in the longest window of at most ``n_samples`` that holds whole periods of
@@ -166,52 +188,6 @@ def spectrum_ratio(
     return np.array(centres), np.array(ratios)
 
 
-def loop_sensitivity(
-    plant: control.StateSpace,
-    controller: control.StateSpace,
-    frequencies_hz: np.ndarray,
-    latency_samples: int = 1,
-    sign: float = 1.0,
-) -> np.ndarray:
-    """Sensitivity ``S = 1 / (1 - sign z^-latency G K)`` of a sampled SISO loop, shape (freqs,).
-
-    ``controller`` K is discrete (``dt`` > 0), one input (the measurement) and one output (the
-    command); ``plant`` G maps that command (the input named like K's output) to that measurement
-    (the output named like K's input); other inputs and outputs are ignored. A continuous plant
-    is sampled with a zero-order hold at K's ``dt`` (the DAC's hold), a discrete one must have
-    K's ``dt``. ``u = sign K y`` with ``latency_samples`` samples between reading and writing
-    (``sign = +1``: the commands are added, as :class:`labrig.controllers.StateSpaceController`
-    does). ``|S|`` is the factor by which the closed loop scales a disturbance at the sensor.
-
-    Example::
-
-        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["u"], outputs=["y"])
-        >>> K = control.ss([], [], [], [[-0.5]], 1e-3, inputs=["y"], outputs=["u"])
-        >>> round(float(abs(loop_sensitivity(G, K, np.array([1e-3]))[0])), 4)  # 1 / (1 + 0.5)
-        0.6667
-    """
-    if not (controller.isdtime(strict=True) and controller.ninputs == controller.noutputs == 1):
-        raise ValueError("controller must be a discrete SISO control.StateSpace (dt > 0)")
-    if not (isinstance(latency_samples, int | np.integer) and latency_samples >= 0):
-        raise ValueError(f"latency_samples must be a non-negative integer, got {latency_samples!r}")
-    dt = float(controller.dt)
-    i = _index(plant.input_labels, controller.output_labels[0], "input")
-    o = _index(plant.output_labels, controller.input_labels[0], "output")
-    g = control.ss(plant.A, np.asarray(plant.B)[:, [i]], np.asarray(plant.C)[[o]],
-                   np.asarray(plant.D)[[o]][:, [i]], plant.dt)
-    if g.isctime(strict=True):
-        g = control.c2d(g, dt, "zoh")
-    elif not np.isclose(float(g.dt), dt):
-        raise ValueError(f"plant dt {g.dt} differs from the controller's {dt}")
-    w = 2 * np.pi * np.asarray(frequencies_hz, dtype=float)
-    if w.ndim != 1 or np.any(w < 0) or np.any(w * dt > np.pi):
-        raise ValueError("frequencies_hz must be 1-D, from 0 to the Nyquist frequency")
-    gf = control.frequency_response(g, w, squeeze=False).complex[0, 0]
-    kf = control.frequency_response(controller, w, squeeze=False).complex[0, 0]
-    delay = np.exp(-1j * w * dt * latency_samples)
-    return 1.0 / (1.0 - sign * delay * gf * kf)
-
-
 def bode_data(
     sys: control.StateSpace | control.TransferFunction,
     frequencies_hz: np.ndarray,
@@ -230,16 +206,6 @@ def bode_data(
     with np.errstate(divide="ignore"):
         mag_db = 20 * np.log10(np.abs(g))
     return mag_db, np.degrees(np.unwrap(np.angle(g)))
-
-
-def _index(labels: list[str], which: int | str, what: str) -> int:
-    if isinstance(which, str):
-        if which not in labels:
-            raise ValueError(f"{what} {which!r} is not one of the model's {what}s {labels}")
-        return labels.index(which)
-    if not 0 <= which < len(labels):
-        raise ValueError(f"{what} index {which} is out of range for {len(labels)} {what}s")
-    return int(which)
 
 
 @dataclass(frozen=True)
@@ -480,58 +446,3 @@ def match_modes(
             if j < len(candidates):
                 matched[i] = candidates[j]
     return [ModeMatch(r, m) for r, m in zip(reference, matched, strict=True)]
-
-
-def closed_loop(
-    plant: control.StateSpace, controller: control.StateSpace
-) -> control.StateSpace:
-    """The loop ``u = K y`` closed by name: ``controller`` reads some outputs of ``plant`` (its
-    input labels) and drives some of its inputs (its output labels), with positive feedback as
-    ``hinfstruct`` returns laws (``K`` holds the minus sign of ``u = -k(s) y``).
-
-    The result keeps every plant input as an exogenous input added to the controller's command
-    (a disturbance or an open-loop excitation on a patch) and has the plant's outputs followed by
-    the commands ``u_<actuator>`` (volts at the patches). Plant and controller must share ``dt``.
-
-    Example:
-        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["act1"],
-        ...                outputs=["sensor"])
-        >>> K = control.ss([], [], [], [[-2.0]], inputs=["sensor"], outputs=["act1"])
-        >>> T = closed_loop(G, K)
-        >>> T.output_labels, float(T.A[0, 0])
-        (['sensor', 'u_act1'], -3.0)
-    """
-    if not isinstance(plant, control.StateSpace) or not isinstance(controller,
-                                                                  control.StateSpace):
-        raise TypeError("plant and controller must be control.StateSpace models")
-    if (plant.dt or 0) != (controller.dt or 0):
-        raise ValueError(f"plant (dt={plant.dt}) and controller (dt={controller.dt}) must have "
-                         "the same sampling period")
-    iy = [_index(plant.output_labels, n, "output") for n in controller.input_labels]
-    iu = [_index(plant.input_labels, n, "input") for n in controller.output_labels]
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (plant.A, plant.B, plant.C, plant.D))
-    m = B.shape[1]
-    nk = controller.nstates
-    Ak = np.asarray(controller.A, dtype=float).reshape(nk, nk)
-    Bk = np.asarray(controller.B, dtype=float).reshape(nk, len(iy))
-    Ck = np.asarray(controller.C, dtype=float).reshape(len(iu), nk)
-    Dk = np.asarray(controller.D, dtype=float).reshape(len(iu), len(iy))
-    Su = np.zeros((m, len(iu)))
-    Su[iu, np.arange(len(iu))] = 1.0
-    Cy, Dy = C[iy], D[iy]
-    # u_K = Ck xk + Dk (Cy x + Dy (w + Su u_K))  =>  (I - Dk Dy Su) u_K = Ck xk + Dk Cy x + Dk Dy w
-    L = np.eye(len(iu)) - Dk @ Dy @ Su
-    if np.linalg.cond(L) > 1e12:
-        raise ValueError("the loop is not well posed: I - Dk D22 is singular")
-    Li = np.linalg.inv(L)
-    Ux = Li @ Dk @ Cy
-    Uk = Li @ Ck
-    Uw = Li @ Dk @ Dy
-    Acl = np.block([[A + B @ Su @ Ux, B @ Su @ Uk],
-                    [Bk @ (Cy + Dy @ Su @ Ux), Ak + Bk @ Dy @ Su @ Uk]])
-    Bcl = np.vstack([B + B @ Su @ Uw, Bk @ (Dy + Dy @ Su @ Uw)])
-    Ccl = np.vstack([np.hstack([C + D @ Su @ Ux, D @ Su @ Uk]), np.hstack([Ux, Uk])])
-    Dcl = np.vstack([D + D @ Su @ Uw, Uw])
-    outputs = list(plant.output_labels) + [f"u_{plant.input_labels[i]}" for i in iu]
-    return control.ss(Acl, Bcl, Ccl, Dcl, plant.dt, inputs=list(plant.input_labels),
-                      outputs=outputs)
