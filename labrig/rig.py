@@ -691,7 +691,7 @@ class Rig:
             late = int(info.get("late_samples", 0))
             if late:
                 self.event("late_samples", f"{late} samples were read late", self.time_s)
-            stats = lateness_stats(lateness, 1.0 / rate)
+            stats = lateness_stats(lateness, 1.0 / rate, max(block, int(rate)) / rate)
             self.record_timing(stream_names[0], stats, info["worker"])
             return Acquisition(rate, t0, sensors, sent, self.sensors, self.actuators,
                                self.sensor_units, clamped, late, stream_names,
@@ -730,7 +730,7 @@ class Rig:
             self.event("late_samples", f"{late} samples were read late", self.time_s)
         stats = None
         if lateness is not None:
-            stats = lateness_stats(lateness, 1.0 / rate)
+            stats = lateness_stats(lateness, 1.0 / rate, max(block, int(rate)) / rate)
             self.record_timing(stream_names[0], stats, None)
         return Acquisition(rate, t0, sensors, commands, self.sensors, self.actuators,
                            self.sensor_units, clamped, late, stream_names, lateness=stats,

@@ -98,9 +98,12 @@ def lateness_line(lateness: dict[str, Any]) -> str:
         where = (f"worker pid {worker.get('pid')}, {worker.get('policy')} priority "
                  f"{worker.get('priority')}, nice {worker.get('nice')}, CPUs "
                  f"{','.join(str(c) for c in worker.get('affinity', []))}")
+    period = float(lateness["period_s"])
+    after = float(lateness.get("late_after_s") or period)
+    beyond = f", late beyond {after * 1e3:g} ms" if abs(after - period) > 1e-3 * period else ""
     return (f"lateness: {late} of {ticks} ticks late ({pct:.3f} %), p50 "
             f"{lateness['p50_s'] * 1e6:.0f} us, p99 {lateness['p99_s'] * 1e6:.0f} us, max "
-            f"{lateness['max_s'] * 1e6:.0f} us (period {lateness['period_s'] * 1e6:.0f} us); "
+            f"{lateness['max_s'] * 1e6:.0f} us (period {period * 1e6:.0f} us{beyond}); "
             f"{where}")
 
 

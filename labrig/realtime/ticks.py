@@ -15,7 +15,8 @@ every tick:
 
 Lateness of tick ``k``: the instant its command was written minus the tick's instant on the DAQ
 clock, ``t0 + k / rate``. The tick is *late* when that exceeds one period: its command missed the
-next tick. This module imports numpy and ``drivers.base`` only (the worker starts fast).
+next tick. In a block acquisition, each sample's lateness is that of its block: the read's return
+minus the instant of the block's last sample, late beyond the output buffer's length. This module imports numpy and ``drivers.base`` only (the worker starts fast).
 """
 
 from __future__ import annotations
@@ -426,7 +427,8 @@ def _mask(kept: list[float], wanted: list[float]) -> float:
 class Lateness:
     """Per-tick lateness of a run (see the module docstring), as stored in the run file.
 
-    ``period_s``: one tick; ``ticks``: ticks measured; ``late``: ticks later than one period;
+    ``period_s``: one tick; ``ticks``: ticks measured; ``late``: ticks later than
+    ``late_after_s`` (one period in single-point mode; a block acquisition's output buffer);
     ``p50_s``, ``p99_s``, ``max_s``: percentiles and maximum (s); ``counts`` per bin of
     ``edges_s`` (s; the last bin holds everything beyond).
     """
@@ -439,11 +441,13 @@ class Lateness:
     max_s: float
     counts: np.ndarray
     edges_s: np.ndarray
+    late_after_s: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """The scalars (for printing and run-file attributes)."""
         return {"period_s": self.period_s, "ticks": self.ticks, "late": self.late,
-                "p50_s": self.p50_s, "p99_s": self.p99_s, "max_s": self.max_s}
+                "p50_s": self.p50_s, "p99_s": self.p99_s, "max_s": self.max_s,
+                "late_after_s": self.late_after_s or self.period_s}
 
     def __str__(self) -> str:
         pct = 100.0 * self.late / self.ticks if self.ticks else 0.0
@@ -452,8 +456,10 @@ class Lateness:
                 f"{self.max_s * 1e6:.0f} us (period {self.period_s * 1e6:.0f} us)")
 
 
-def lateness_stats(lateness_s: np.ndarray, period_s: float) -> Lateness:
-    """Histogram, percentiles and late count of per-tick lateness (s).
+def lateness_stats(lateness_s: np.ndarray, period_s: float,
+                   late_after_s: float | None = None) -> Lateness:
+    """Histogram, percentiles and late count of per-tick lateness (s); a tick is late beyond
+    ``late_after_s`` (default one period).
 
     Examples
     --------
@@ -463,9 +469,11 @@ def lateness_stats(lateness_s: np.ndarray, period_s: float) -> Lateness:
     """
     x = np.asarray(lateness_s, dtype=float)
     edges = LATENESS_EDGES_PERIODS * period_s
+    after = float(late_after_s or period_s)
     if x.size == 0:
-        return Lateness(period_s, 0, 0, 0.0, 0.0, 0.0, np.zeros(len(edges) - 1, np.int64), edges)
+        return Lateness(period_s, 0, 0, 0.0, 0.0, 0.0, np.zeros(len(edges) - 1, np.int64), edges,
+                        after)
     counts, _ = np.histogram(np.clip(x, edges[0], edges[-1]), bins=edges)
     p50, p99 = np.percentile(x, [50.0, 99.0])
-    return Lateness(period_s, int(x.size), int(np.count_nonzero(x > period_s)), float(p50),
-                    float(p99), float(x.max()), counts.astype(np.int64), edges)
+    return Lateness(period_s, int(x.size), int(np.count_nonzero(x > after)), float(p50),
+                    float(p99), float(x.max()), counts.astype(np.int64), edges, after)
