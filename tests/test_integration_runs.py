@@ -52,7 +52,10 @@ def test_a_rig_reused_for_a_second_experiment_starts_it_fresh(tmp_path) -> None:
 
 
 def test_a_node_fault_during_an_experiment_is_recorded_and_stops_it_fail_safe(tmp_path) -> None:
-    with Rig.open(canamp_calibration(tmp_path)) as rig:
+    # In-process (the engine before the real-time worker, still an option): the test reaches
+    # the simulated node from a progress callback. The same trip through the worker is in
+    # tests/test_realtime_can.py.
+    with Rig.open(canamp_calibration(tmp_path), engine="inprocess") as rig:
         amp, stage = rig.amplifier, rig.daq.power_stage
         assert amp.on_fault is not None  # the rig passed its hook to the driver
 
@@ -86,7 +89,7 @@ def test_a_node_fault_during_an_experiment_is_recorded_and_stops_it_fail_safe(tm
 def test_a_node_fault_during_a_control_loop_stops_it_and_the_next_run_is_refused(tmp_path):
     k = StateSpaceController(control.ss([], [], [], [[-0.5]], 1 / 5000, inputs=["sensor"],
                                         outputs=["act1"]))
-    with Rig.open(canamp_calibration(tmp_path)) as rig:
+    with Rig.open(canamp_calibration(tmp_path), engine="inprocess") as rig:  # as above
         amp, stage = rig.amplifier, rig.daq.power_stage
 
         def fault_at_100_ms(done: int, total: int) -> None:

@@ -16,7 +16,9 @@ every tick:
 Lateness of tick ``k``: the instant its command was written minus the tick's instant on the DAQ
 clock, ``t0 + k / rate``. The tick is *late* when that exceeds one period: its command missed the
 next tick. In a block acquisition, each sample's lateness is that of its block: the read's return
-minus the instant of the block's last sample, late beyond the output buffer's length. This module imports numpy and ``drivers.base`` only (the worker starts fast).
+minus the instant of the block's last sample, late beyond the output buffer's length.
+
+This module imports numpy and ``drivers.base`` only (the worker starts fast).
 """
 
 from __future__ import annotations
