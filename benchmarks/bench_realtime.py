@@ -6,8 +6,9 @@ the worker) and with the default engine (ticks in the real-time worker). Both ru
 :class:`labrig.experiment.Experiment` with the default live sink (``live="save"``: the Rerun
 recording) and the HDF5 run file, with the host busy: a thread of this script does numpy work
 (eigenvalues of 300 x 300 matrices and a Python-level reduction, back to back) for the whole run,
-and the progress callback stalls the host once for 500 ms. The anchor runs a fifth of the ticks
-(``--anchor-fraction``): on a loaded machine its ticks crawl. Cases:
+and the progress callback stalls the host once for 500 ms. The anchor runs 1000 ticks
+(``--anchor-ticks``): with the busy thread each of its ticks waits tens of milliseconds for the
+interpreter, so a whole run would take many minutes. Cases:
 
 - beam, 5 kHz, 100,000 ticks (20 s): target <= 0.01 % late (10 ticks), p99 lateness < half a
   period;
@@ -192,8 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="beam 5 kHz run (20 s)")
     parser.add_argument("--cases", default="beam5k,plate2k,beam10k")
-    parser.add_argument("--anchor-fraction", type=float, default=0.2,
-                        help="the in-process anchor's run length, as a fraction (0.2)")
+    parser.add_argument("--anchor-ticks", type=int, default=1000,
+                        help="ticks of the in-process anchor (1000)")
     parser.add_argument("--fail-safe", type=int, default=3, help="host-kill repetitions")
     parser.add_argument("--main-job", action="store_true")
     parser.add_argument("--main", default="/work/main", help="checkout of main (anchor)")
@@ -205,10 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for case in args.cases.split(","):
             rig_name, rate, seconds = cases[case]
-            # The anchor runs a fifth of the ticks (at least 2 s): at this load each of its
-            # ticks can wait for the busy thread, and a whole run would take minutes.
-            rows = [one_run(rig_name, "inprocess", max(2.0, seconds * args.anchor_fraction),
-                            rate, Path(tmp)),
+            # The anchor runs fewer ticks: each of its ticks waits for the busy thread to hand
+            # the interpreter back (tens of ms), and a whole run would take many minutes.
+            rate_hz = rate or (5000.0 if rig_name == "beam" else 2000.0)
+            rows = [one_run(rig_name, "inprocess", args.anchor_ticks / rate_hz, rate, Path(tmp)),
                     one_run(rig_name, "auto", seconds, rate, Path(tmp))]
             for row in rows:
                 show(case, row)

@@ -144,6 +144,8 @@ def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
 
 def run(args: argparse.Namespace) -> int:
     with Rig.open(args.rig, backend=args.backend) as rig:
+        if args.paced and rig.engine != "inprocess":
+            rig.worker()  # launch it now: its start overlaps the run file's set-up
         rate = float(args.rate or rig.sample_rate_hz)
         if not args.duration > 0:
             raise LabrigError(f"--duration must be a positive number of seconds, "
