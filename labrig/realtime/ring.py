@@ -64,13 +64,15 @@ class SampleRing:
 
     @classmethod
     def attach(cls, name: str, capacity: int, width: int) -> SampleRing:
-        """The ring called ``name`` made by another process."""
-        shm = shared_memory.SharedMemory(name=name)
-        # The creator unlinks it; without this, this process's resource tracker would too.
+        """The ring called ``name`` made by another process. The creator unlinks it, so this
+        process does not register it with ``multiprocessing``'s resource tracker (which would
+        also start a tracker process: from the worker, one inheriting its SCHED_FIFO)."""
+        register = resource_tracker.register
+        resource_tracker.register = _no_register
         try:
-            resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-        except Exception:  # noqa: BLE001 - the tracker is an implementation detail
-            pass
+            shm = shared_memory.SharedMemory(name=name)
+        finally:
+            resource_tracker.register = register
         return cls(shm, capacity, width, False)
 
     @property
@@ -129,3 +131,7 @@ class SampleRing:
                 self.shm.unlink()
             except FileNotFoundError:
                 pass
+
+
+def _no_register(name: str, rtype: str) -> None:
+    """Stands in for ``resource_tracker.register`` while a ring is attached."""
