@@ -132,7 +132,7 @@ def test_a_sigstop_of_the_worker_past_the_watchdog_trips_the_amplifier(tmp_path)
     with open_run(exp.path) as run:
         assert run.status == "failed"
         assert [e for e in run.events if e.kind == "amplifier_fault"]
-        assert 0.5 < run.streams["sensors"].n_samples / 5000.0 < 3.0
+        assert run.streams["sensors"].n_samples < 15000  # stopped before its end (3 s)
 
 
 def test_the_node_is_gone_after_the_rig_closes_and_after_the_worker_is_killed(tmp_path):

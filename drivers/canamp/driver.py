@@ -23,9 +23,10 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,10 @@ CAN_ERR_CRTL_PASSIVE = 0x30
 #: Frames the supervision thread takes in one pass before it sends its heartbeat and checks the
 #: timeouts again (so that a flooded bus cannot starve them).
 MAX_FRAMES_PER_PASS = 256
+
+#: Seconds between the supervision thread's reads of the bus while the run goes on (no command
+#: waiting for its ack): the heartbeat's jitter and the timeouts' resolution.
+POLL_PERIOD_S = 0.01
 
 #: Limits the protocol can carry (``AmpCommand.LimitLow/LimitHigh``, int16 x 0.01 V).
 PROTOCOL_LIMITS_V = (-327.68, 327.67)
@@ -195,6 +200,8 @@ class CanAmplifier(Amplifier):
         self._acks: dict[tuple[int, int, int], Frame] = {}
         self._sequence = 0
         self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._acks_awaited = 0
         self._connected = threading.Event()
         self._heartbeat_on = True
         self._heartbeat_counter = 0
@@ -523,7 +530,7 @@ class CanAmplifier(Amplifier):
             self.check()
         if self._closed:
             raise DriverError(f"CAN amplifier node {self.node_id} is closed")
-        with self._command_lock:
+        with self._command_lock, self._awaiting_ack():
             with self._lock:
                 sequence = self._sequence
                 self._sequence = (self._sequence + 1) % 256
@@ -561,6 +568,19 @@ class CanAmplifier(Amplifier):
             if result == AckResult.FAULT_ACTIVE:
                 raise FaultError(text)
             raise DriverError(text)
+
+    @contextlib.contextmanager
+    def _awaiting_ack(self) -> Iterator[None]:
+        """While a command waits for its ack, the supervision thread reads every frame as it
+        comes (else it reads the bus once per poll period)."""
+        with self._lock:
+            self._acks_awaited += 1
+        self._wake.set()
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._acks_awaited -= 1
 
     def _wait_ack(self, key: tuple[int, int, int], deadline: float,
                   fail_safe: bool) -> Frame | None:
@@ -650,11 +670,25 @@ class CanAmplifier(Amplifier):
     def _supervise(self) -> None:
         next_heartbeat = time.monotonic()
         next_state_check = next_heartbeat
+        next_poll = next_heartbeat
         while not self._stop.is_set():
-            timeout = max(0.0, min(0.01, next_heartbeat - time.monotonic()))
-            if not self._read_bus(timeout):
-                break
             now = time.monotonic()
+            if self._acks_awaited or not self._connected.is_set():
+                # opening or a command under way: every frame as it comes
+                timeout = max(0.0, min(POLL_PERIOD_S, next_heartbeat - now))
+                if not self._read_bus(timeout):
+                    break
+            else:
+                # running: wake once per poll period (or for a command) and take what came, so
+                # that the worker's tick loop hands over the interpreter 100 times a second, not
+                # at every frame
+                self._wake.wait(max(0.0, min(next_poll, next_heartbeat) - now))
+                self._wake.clear()
+                if not self._read_bus(0.0):
+                    break
+            now = time.monotonic()
+            if now >= next_poll:
+                next_poll = max(next_poll + POLL_PERIOD_S, now)
             if now >= next_heartbeat:
                 if self._heartbeat_on:
                     self._send_heartbeat()
@@ -857,6 +891,7 @@ class CanAmplifier(Amplifier):
             thread.join(timeout=self._command_budget_s() + 1.0)
         self._closed = True
         self._stop.set()
+        self._wake.set()
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=1.0)
         self.stop_traffic_log()

@@ -11,7 +11,7 @@ opened the rig), the node's firmware in the node process: the node sends each st
 (enable, disable, gain, limits, clear faults) over the link and, for a command from the host,
 acknowledges on the bus only once the stage has applied it, as a real amplifier acknowledges once
 its output stage has switched. The parent pushes the stage's outputs, temperatures and faults to
-the node every few milliseconds, which the node reports in its status frames.
+the node once per status period, which the node reports in its status frames.
 
 The node dies with the rig: it exits when told to (:meth:`NodeProcess.stop`, also on SIGTERM),
 and when the link closes because the process that started it died, it behaves as a real node whose
@@ -212,7 +212,7 @@ class NodeProcess:
         """The link thread: apply the node's stage operations, answer calls, push stage state."""
         conn = self._conn
         assert conn is not None
-        period = min(self.status_period_s / 2.0, 0.01)
+        period = self.status_period_s  # each status frame reports a push at most that old
         next_push = time.monotonic()
         while True:
             timeout = max(0.0, next_push - time.monotonic()) if self._link is not None else None
@@ -399,6 +399,8 @@ class RemoteStage:
         self.on_new_faults: Any = None
 
     def _operate(self, operation: str, args: tuple, wait: bool) -> None:
+        """Send the operation; never waits (the node calls :meth:`wait_applied` once it has let
+        go of its lock, before it acknowledges the host's command)."""
         with self._cond:
             self._sequence += 1
             sequence = self._sequence
@@ -407,16 +409,20 @@ class RemoteStage:
                 self._conn.send(("stage", sequence, operation, args))
         except OSError:
             return  # the stage's process is gone
-        if not wait:
-            return
-        deadline = time.monotonic() + STAGE_APPLY_TIMEOUT_S
+
+    def wait_applied(self, timeout_s: float = STAGE_APPLY_TIMEOUT_S) -> bool:
+        """Wait until the stage has applied every operation sent so far (at most ``timeout_s``;
+        a stage whose process is stalled or gone is then given up on and counted)."""
+        deadline = time.monotonic() + timeout_s
         with self._cond:
+            sequence = self._sequence
             while self._applied < sequence:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.timeouts += 1
-                    return
+                    return False
                 self._cond.wait(left)
+        return True
 
     def applied(self, sequence: int, error: str | None, state: tuple) -> None:
         with self._cond:

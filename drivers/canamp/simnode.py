@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -141,6 +142,8 @@ class SimAmplifierNode:
         self._status_on = True
         self._bus_off = False
         self._pending_status: set[int] = set()
+        self._command_queue: queue.SimpleQueue | None = None
+        self._command_thread: threading.Thread | None = None
         self.commands_received = 0
         self.frames_sent = 0
 
@@ -154,6 +157,11 @@ class SimAmplifierNode:
         self._stop.clear()
         with self._lock:
             self._disable(range(self.channels))
+        if hasattr(self.stage, "wait_applied"):
+            self._command_queue = queue.SimpleQueue()
+            self._command_thread = threading.Thread(
+                target=self._serve_commands, name="canamp-simnode-commands", daemon=True)
+            self._command_thread.start()
         self._thread = threading.Thread(
             target=self._run, name=f"canamp-simnode-{self.protocol.node_id}", daemon=True
         )
@@ -166,6 +174,10 @@ class SimAmplifierNode:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+        if self._command_queue is not None:
+            self._command_queue.put(None)
+            self._command_thread.join(timeout=2.0)
+            self._command_queue = None
         with self._lock:
             self._disable(range(self.channels))
         if self._bus is not None:
@@ -353,11 +365,16 @@ class SimAmplifierNode:
                     self._last_command = None
         elif frame.name == "AmpCommand":
             self.commands_received += 1
-            self._command(bytes(msg.data), frame.signals)
+            if self._command_queue is not None:
+                self._command_queue.put((bytes(msg.data), frame.signals))
+            else:
+                self._command(bytes(msg.data), frame.signals)
 
     def _command(self, data: bytes, signals: dict) -> None:
+        changed: list[int] = []
         with self._lock:
-            if self._last_command is not None and self._last_command[0] == data:
+            fresh = self._last_command is None or self._last_command[0] != data
+            if not fresh:
                 ack = self._last_command[1]
             else:
                 result, changed = self._apply(signals)
@@ -366,14 +383,29 @@ class SimAmplifierNode:
                     Channel=signals["Channel"], Result=result,
                 )
                 self._last_command = (data, ack)
-                for index in changed:
-                    self._send_status(index)
+        wait_applied = getattr(self.stage, "wait_applied", None)
+        if fresh and wait_applied is not None:
+            wait_applied()  # a stage in another process: ack once it has switched (lock free)
+        for index in changed:
+            self._send_status(index)
+        with self._lock:
             if self._acks_to_drop is None:
                 return
             if self._acks_to_drop > 0:
                 self._acks_to_drop -= 1
                 return
         self._send(ack)
+
+    def _serve_commands(self) -> None:
+        """Commands, in order, when the power stage is in another process: waiting for it to
+        apply one must not hold up the status frames and the heartbeat of the node's loop."""
+        assert self._command_queue is not None
+        while True:
+            item = self._command_queue.get()
+            if item is None:
+                return
+            if not self._bus_off:
+                self._command(*item)
 
     def _apply(self, signals: dict) -> tuple[AckResult, list[int]]:
         """Carry out a command; the result, and the channels whose status changed (their status

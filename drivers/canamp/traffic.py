@@ -33,6 +33,8 @@ from drivers.canamp.protocol import FAULT_SIGNALS, Frame, decode_any, frame_bits
 
 #: Log formats and the python-can writers used for them.
 FORMATS = {"blf": can.BLFWriter, "asc": can.ASCWriter}
+#: Seconds between the log thread's writes of the frames queued meanwhile.
+WRITE_PERIOD_S = 0.2
 #: SocketCAN error class of a bus-off in an error frame's identifier.
 CAN_ERR_BUSOFF = 0x040
 
@@ -98,11 +100,28 @@ class TrafficLog(can.Listener):
     def _write(self) -> None:
         writer = self._writer
         while True:
-            msg = self._queue.get()
-            if msg is None:
+            # wake a few times a second and write what came (not at every frame: in the real-time
+            # worker each wake-up takes the interpreter from the tick loop)
+            time.sleep(WRITE_PERIOD_S)
+            batch = []
+            while True:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            if None in batch:
+                self._write_batch(writer, batch[:batch.index(None)])
                 break
+            self._write_batch(writer, batch)
+        try:
+            writer.stop()
+        except Exception as exc:  # a file that cannot be closed: keep the error, go on
+            self.error = self.error or exc
+
+    def _write_batch(self, writer: can.Listener, batch: list[can.Message]) -> None:
+        for msg in batch:
             if self.error is not None:
-                continue
+                return
             number = channel2int(msg.channel)
             if msg.channel is not None and (number is None or not 0 <= number < 0xFFFF):
                 msg = copy.copy(msg)  # a channel name the writer cannot store as a number
@@ -111,12 +130,8 @@ class TrafficLog(can.Listener):
                 writer.on_message_received(msg)
             except Exception as exc:  # any writer failure ends the log, never the run
                 self.error = exc
-                continue
+                return
             self.frames += 1
-        try:
-            writer.stop()
-        except Exception as exc:  # a file that cannot be closed: keep the error, go on
-            self.error = self.error or exc
 
     def stop(self) -> None:
         """Write what is queued, then close the file (idempotent)."""
