@@ -214,11 +214,12 @@ def main(argv: list[str] | None = None) -> int:
             for row in rows:
                 show(case, row)
             anchor, worker = rows
-            ratio = (worker["late"] + 1) / (anchor["late"] + 1)
+            frac = [row["late"] / row["ticks"] for row in rows]
+            ratio = frac[1] / frac[0] if frac[0] else float("nan")
             ok = (worker["late"] <= TARGET_LATE_FRACTION * worker["ticks"]
                   and worker["p99_us"] < worker["period_us"] / 2)
             w = worker["worker"]
-            print(f"  {case:8} worker/in-process late ratio {ratio:.4f} ((late+1)/(late+1)); "
+            print(f"  {case:8} worker/in-process ratio of late fractions {ratio:.5f}; "
                   f"p99 ratio {worker['p99_us'] / anchor['p99_us']:.3f}; target (<= 0.01 % "
                   f"late, p99 < period/2): {'met' if ok else 'NOT met'}; worker "
                   f"{w.get('policy')} prio {w.get('priority')}, start {w.get('start_s', 0):.2f} s",

@@ -52,6 +52,9 @@ STOP_TIMEOUT_S = 5.0
 RING_SECONDS = 30.0
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 class WorkerDied(LabrigError):
     """The real-time worker process ended without being asked to."""
 
@@ -91,6 +94,9 @@ class WorkerClient:
         if cpus:
             argv += ["--cpus", ",".join(str(c) for c in cpus)]
         env = dict(os.environ, LABRIG_WORKER_PATH=os.pathsep.join(p for p in sys.path if p))
+        # One BLAS thread: OpenBLAS's helper threads spin while they wait, and in the worker
+        # they would inherit SCHED_FIFO (and trip the kernel's RT throttling: 50 ms stalls).
+        env.update({name: "1" for name in BLAS_THREAD_VARIABLES})
         try:
             self.process = subprocess.Popen(argv, pass_fds=(worker_end.fileno(),),
                                             stdin=subprocess.DEVNULL, env=env)

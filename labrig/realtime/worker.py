@@ -172,9 +172,15 @@ class Worker:
                                "daq_type": type(self.daq).__name__,
                                "amplifier_type": type(amp).__name__}))
 
-    def _tune_clock(self) -> None:
+    def _tune_clock(self, period_s: float | None = None) -> None:
+        """Under SCHED_FIFO, let the simulated clock sleep up to a short margin before each
+        tick (at most 40 % of a period): spinning through whole periods would use the core
+        beyond the kernel's RT budget (95 %) and get the worker throttled for 50 ms."""
         if self.scheduling.get("policy") == "SCHED_FIFO" and hasattr(self.daq, "sleep_margin_s"):
-            self.daq.sleep_margin_s = FIFO_SLEEP_MARGIN_S
+            margin = FIFO_SLEEP_MARGIN_S
+            if period_s:
+                margin = min(margin, 0.4 * period_s)
+            self.daq.sleep_margin_s = margin
 
     def call(self, path: str, args: tuple, kwargs: dict) -> None:
         """Call ``daq.X`` or ``amplifier.X`` (a dotted path below them); reply its value."""
@@ -286,6 +292,7 @@ class Worker:
             if plan.switch_k is None or plan.switch_k > 0:
                 ctl.switch_off()
         timing = Timing(TimingMode.SINGLE_POINT, plan.sample_rate_hz, None, spec["paced"])
+        self._tune_clock(1.0 / plan.sample_rate_hz)
         n, block, cap = plan.n_samples, plan.block, ring.capacity
         done = 0
         gc.collect()
