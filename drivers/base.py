@@ -268,24 +268,3 @@ class TrafficLogging(Protocol):
 
     def stop_traffic_log(self) -> Path | None:
         """Stop the log; returns its path (``None`` without one)."""
-
-
-@runtime_checkable
-class ShowsLogs(Protocol):
-    """A backend (module) with its own summary of the logs it writes next to run files, printed
-    by ``labrig show`` (``drivers.canamp`` summarises a CAN traffic log).
-
-    ``is_log(path)`` says whether a file is one of its logs; ``log_summary(path, settings)``
-    returns the text (``settings``: the backend's table of the run's calibration).
-
-    Example:
-        >>> import drivers.sim
-        >>> isinstance(drivers.sim, ShowsLogs)
-        False
-    """
-
-    def is_log(self, path: Path) -> bool:
-        """Whether ``path`` is a log this backend writes."""
-
-    def log_summary(self, path: Path, settings: dict) -> str:
-        """A summary of the log at ``path``."""

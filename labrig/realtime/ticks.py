@@ -351,12 +351,15 @@ class TickLoop:
         compute_total, compute_max, overruns = (stats.compute_total_s, stats.compute_max_s,
                                                 stats.overruns)
         shift = k0 - row0
+        M[row0:row0 + (k1 - k0)] = 0.0  # rows may be reused (the ring): only clamps are written
+        next_k = self._next_k
         k = k0
         completed = False
         try:
             for k in range(k0, k1):
-                if k == self._next_k:
+                if k == next_k:
                     self._apply(k)
+                    next_k = self._next_k
                 raw = read()
                 started = perf()
                 i = k - shift
@@ -386,13 +389,12 @@ class TickLoop:
                     if kept != wanted:
                         c[:] = kept
                         M[i] = _mask(kept, wanted)
-                    else:
-                        M[i] = 0.0
                 else:
                     np.minimum(c, high, out=c)
                     np.maximum(c, low, out=c)
                     kept = c.tolist()
-                    M[i] = _mask(kept, wanted) if kept != wanted else 0.0
+                    if kept != wanted:
+                        M[i] = _mask(kept, wanted)
                 np.multiply(c, inv_gain, out=daq_cmd)
                 write(daq_cmd)
                 now = perf()
