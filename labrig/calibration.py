@@ -23,9 +23,12 @@ from pathlib import Path
 from typing import Any
 
 from labrig.errors import ConfigError
+from labrig.workspace import search_dirs, shipped_dir
 
 ENV_CALIBRATIONS = "LABRIG_CALIBRATIONS"
-REPOSITORY_CALIBRATIONS = Path(__file__).resolve().parents[1] / "calibrations"
+#: The calibrations shipped with labrig (the repository's calibrations/, or the wheel's copy).
+SHIPPED_CALIBRATIONS = shipped_dir("calibrations")
+REPOSITORY_CALIBRATIONS = SHIPPED_CALIBRATIONS  # the name used before the wheel shipped them
 
 FRONT_ENDS = ("voltage", "buffer", "charge")
 PLANT_SOURCES = ("placeholder", "fem", "file")
@@ -162,14 +165,10 @@ class Calibration:
 
 # -- finding files ------------------------------------------------------------------------------
 def calibration_dirs() -> list[Path]:
-    """Folders searched for ``<name>.toml``: ``$LABRIG_CALIBRATIONS`` (if set), then the
-    repository's ``calibrations/``."""
-    dirs = []
-    env = os.environ.get(ENV_CALIBRATIONS)
-    if env:
-        dirs.extend(Path(p).expanduser() for p in env.split(os.pathsep) if p)
-    dirs.append(REPOSITORY_CALIBRATIONS)
-    return dirs
+    """Folders searched for ``<name>.toml``, first match first: ``$LABRIG_CALIBRATIONS`` (if
+    set), the lab workspace's ``calibrations/`` (see :mod:`labrig.workspace`), then the shipped
+    calibrations."""
+    return search_dirs("calibrations")
 
 
 def list_calibrations() -> dict[str, Path]:
@@ -183,7 +182,8 @@ def list_calibrations() -> dict[str, Path]:
 
 
 def find_calibration(path_or_name: str | os.PathLike) -> Path:
-    """The calibration file for a path, or for a rig name such as ``"beam"``."""
+    """The calibration file for a path, or for a rig name such as ``"beam"`` (looked up in
+    :func:`calibration_dirs`: ``$LABRIG_CALIBRATIONS``, the lab workspace, the shipped files)."""
     text = os.fspath(path_or_name)
     path = Path(text).expanduser()
     if path.suffix == ".toml" or os.sep in text or "/" in text:

@@ -12,7 +12,6 @@ import secrets
 import sys
 
 import numpy as np
-import scipy.signal
 
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment
@@ -49,6 +48,8 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
     if kind == "sine":
         return name, values[0] * np.sin(2 * np.pi * values[1] * t)
     if kind == "chirp":
+        import scipy.signal
+
         if not 0 < values[1] < values[2] < rate_hz / 2:
             raise LabrigError(f"--excite {spec!r}: need 0 < F0 < F1 < {rate_hz / 2:g} Hz")
         return name, values[0] * scipy.signal.chirp(t, values[1], t[-1] if n > 1 else 1.0,

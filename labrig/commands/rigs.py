@@ -69,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "rigs", help="list the rigs with their channels",
-        description="List every rig whose calibration file is found ($LABRIG_CALIBRATIONS, then "
-                    "the repository's calibrations/), with its backends, sample rate, plant "
-                    "source and channels by logical name. Exit code 1 if a file is invalid.")
+        description="List every rig whose calibration file is found ($LABRIG_CALIBRATIONS, the "
+                    "lab workspace's calibrations/, then the shipped ones), with its backends, "
+                    "sample rate, plant source and channels by logical name. Exit code 1 if a "
+                    "file is invalid.")
     parser.set_defaults(func=run)

@@ -3,7 +3,9 @@
 ``NAME`` is the script's file name without ``.py`` and with ``-`` for ``_``
 (``beam-modes`` runs ``experiments/beam_modes.py``). A script defines
 ``main(argv: list[str] | None = None) -> int``; the arguments after ``NAME`` are passed to it.
-The folder is ``$LABRIG_EXPERIMENTS`` when set, else the repository's ``experiments/``.
+Scripts are looked up in ``$LABRIG_EXPERIMENTS`` (when set), the lab workspace's
+``experiments/`` (see :mod:`labrig.workspace`), then the experiments shipped with labrig; the first
+folder holding a name wins.
 
 The script runs inside :func:`labrig.blas.one_blas_thread` (OpenBLAS on one thread for the whole
 process): the rig's real-time loop thread shares the cores with whatever BLAS does meanwhile
@@ -22,48 +24,84 @@ from __future__ import annotations
 import argparse
 import ast
 import importlib.util
-import os
 import sys
 from pathlib import Path
 
 from labrig.blas import one_blas_thread
 from labrig.errors import LabrigError
+from labrig.workspace import ENV, search_dirs, shipped_dir
 
-ENV_EXPERIMENTS = "LABRIG_EXPERIMENTS"
-REPOSITORY_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+ENV_EXPERIMENTS = ENV["experiments"]
+#: The experiments shipped with labrig (the repository's experiments/, or the wheel's copy).
+SHIPPED_EXPERIMENTS = shipped_dir("experiments")
+REPOSITORY_EXPERIMENTS = SHIPPED_EXPERIMENTS  # the name used before the wheel shipped them
 
 
-def experiments_dir() -> Path:
-    """The folder of experiment scripts."""
-    env = os.environ.get(ENV_EXPERIMENTS)
-    return Path(env).expanduser() if env else REPOSITORY_EXPERIMENTS
+def experiments_dirs() -> list[Path]:
+    """The folders searched for experiment scripts, first match first.
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``$LABRIG_EXPERIMENTS`` entries, the workspace's ``experiments/``, the shipped folder.
+
+    Examples
+    --------
+    >>> experiments_dirs()[-1] == SHIPPED_EXPERIMENTS
+    True
+    """
+    return search_dirs("experiments")
 
 
 def available() -> dict[str, tuple[Path, str]]:
-    """Experiment name -> (script, first line of its docstring), read without importing."""
-    out = {}
-    folder = experiments_dir()
-    if not folder.is_dir():
-        return out
-    for path in sorted(folder.glob("*.py")):
-        if path.name.startswith("_"):
+    """The experiments found, read without importing them.
+
+    Returns
+    -------
+    dict
+        Experiment name (file stem with ``-`` for ``_``) -> (script, first line of its
+        docstring), the first folder of :func:`experiments_dirs` holding a name winning.
+
+    Examples
+    --------
+    >>> path, doc = available()["beam-80hz"]
+    >>> path.name
+    'beam_80hz.py'
+    """
+    out: dict[str, tuple[Path, str]] = {}
+    for folder in experiments_dirs():
+        if not folder.is_dir():
             continue
-        try:
-            doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
-        except (SyntaxError, UnicodeDecodeError, OSError):
-            doc = "(cannot be read)"
-        out[path.stem.replace("_", "-")] = (path, doc.strip().split("\n")[0])
+        for path in sorted(folder.glob("*.py")):
+            name = path.stem.replace("_", "-")
+            if path.name.startswith("_") or name in out:
+                continue
+            try:
+                doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+            except (SyntaxError, UnicodeDecodeError, OSError):
+                doc = "(cannot be read)"
+            out[name] = (path, doc.strip().split("\n")[0])
     return out
 
 
 def listing() -> str:
-    """The list of experiments shown by ``labrig run --help``."""
+    """The list of experiments shown by ``labrig run --help``, with the folder of each.
+
+    Examples
+    --------
+    >>> print(listing())  # doctest: +ELLIPSIS
+    experiments in .../experiments:
+      beam-80hz ...
+    """
     found = available()
     if not found:
-        return f"no experiments in {experiments_dir()}"
+        return "no experiments in " + ", ".join(map(str, experiments_dirs()))
     width = max(len(n) for n in found)
-    rows = [f"  {name:<{width}}  {doc}" for name, (_, doc) in found.items()]
-    return f"experiments in {experiments_dir()}:\n" + "\n".join(rows)
+    blocks: dict[Path, list[str]] = {}
+    for name, (path, doc) in found.items():
+        blocks.setdefault(path.parent, []).append(f"  {name:<{width}}  {doc}")
+    return "\n".join(f"experiments in {folder}:\n" + "\n".join(rows)
+                     for folder, rows in blocks.items())
 
 
 def run_experiment(name: str, argv: list[str]) -> int:
