@@ -59,6 +59,7 @@ from labrig.errors import LabrigError
 from labrig.experiment import Experiment, add_run_arguments
 from labrig.loop import run_loop
 from labrig.modelfile import load_statespace
+from labrig.progress import Progress
 from labrig.rig import Rig
 from labrig.store import newest_run, open_run
 
@@ -160,8 +161,8 @@ def main(argv: list[str] | None = None) -> int:
             run.save_controller(CONTROLLER_NAME, controller_sys, source=str(source))
             res = run_loop(rig, controller, n_samples=n, sample_rate_hz=rate, paced=args.paced,
                            excitation={DISTURBANCE_ACTUATOR: disturbance},
-                           switch_on_s=args.switch_on, progress=_progress)
-            print(file=sys.stderr)
+                           switch_on_s=args.switch_on,
+                           progress=Progress("beam-80hz: running", quiet=args.quiet))
             y = res.sensor(SENSOR)
             before, _ = analysis.amplitude_at(y, rate, args.frequency, *before_window)
             after, _ = analysis.amplitude_at(y, rate, args.frequency, *after_window)
@@ -327,6 +328,7 @@ def _run_chain(args: argparse.Namespace, out: Path) -> None:
     from labrig.commands.run import run_experiment
 
     common = ["--rig", args.rig, "--out", str(out), "--live", args.live]
+    common += ["--quiet"] * args.quiet
     if args.backend:
         common += ["--backend", args.backend]
     seed = [] if args.seed is None else ["--seed", str(args.seed)]
@@ -336,6 +338,7 @@ def _run_chain(args: argparse.Namespace, out: Path) -> None:
     identified = _newest_run(out, "beam-identify", "labrig run beam-identify")
     code = run_experiment("beam-design", ["--model", str(identified), "--out", str(out),
                                           "--live", args.live, "--rig", args.rig]
+                          + ["--quiet"] * args.quiet
                           + seed + args.design_args.split())
     if code:
         raise LabrigError(f"beam-design ended with exit code {code}; beam-80hz --all stopped")
@@ -364,13 +367,6 @@ def _design_metric(source: str | Path, name: str) -> float | None:
 def _design_param(source: str | Path, name: str) -> float | None:
     """A numeric parameter of the design (e.g. its ``frequency_hz``)."""
     return _design_value(source, lambda run: run.metadata.get("parameters", {}).get(name))
-
-
-def _progress(done: int, total: int) -> None:
-    percent = 100 * done // total
-    if percent != getattr(_progress, "last", None):
-        _progress.last = percent
-        print(f"\rbeam-80hz: running {percent:3d}%", end="", file=sys.stderr, flush=True)
 
 
 def _figure(path: Path, res: object, args: argparse.Namespace, before: tuple[float, float],

@@ -70,6 +70,7 @@ from labrig.experiment import Experiment, add_run_arguments
 from labrig.ident import IdData, modal_table, multisine, pem
 from labrig.ident.validation import compare, frequency_check, residual_test
 from labrig.modelfile import load_statespace, save_statespace
+from labrig.progress import Progress
 from labrig.rig import Rig, sensor_front_end
 
 ACTUATORS = ("act1", "act2")
@@ -183,13 +184,13 @@ def main(argv: list[str] | None = None) -> int:
             records = []
             for x, streams in ((x_est, ("sensors", "actuators")),
                                (x_val, ("validation_sensors", "validation_actuators"))):
-                acq = rig.acquire(n_samples=x.n_samples, streams=streams, progress=_progress,
+                acq = rig.acquire(n_samples=x.n_samples, streams=streams,
+                                  progress=Progress("beam-identify: acquiring", quiet=args.quiet),
                                   excitation={a: x.values[:, i] for i, a in enumerate(ACTUATORS)})
                 u = np.stack([acq.actuator(a) for a in ACTUATORS], axis=1)
                 data = IdData(u, acq.sensor(SENSOR), 1.0 / rate, ACTUATORS, [SENSOR],
                               units={SENSOR: acq.sensor_units[acq.sensor_names.index(SENSOR)]})
                 records.append(data.prefilter(b_fe, a_fe, outputs=False)[period:])
-            print(file=sys.stderr)
             est, val = records
             run.event("identification", f"pem order {args.order}, focus {args.focus}, band "
                       f"{args.band[0]:g}-{args.band[1]:g} Hz, sensor front end removed")
@@ -292,13 +293,6 @@ def with_front_end(sys: control.StateSpace, numerator: np.ndarray,
     out = control.series(sys, fe)
     return control.ss(out.A, out.B, out.C, out.D, sys.dt, inputs=list(sys.input_labels),
                       outputs=list(sys.output_labels))
-
-
-def _progress(done: int, total: int) -> None:
-    percent = 100 * done // total
-    if percent != getattr(_progress, "last", None):
-        _progress.last = percent
-        print(f"\rbeam-identify: acquiring {percent:3d}%", end="", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

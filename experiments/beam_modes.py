@@ -32,6 +32,7 @@ import scipy.signal
 
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment, add_run_arguments
+from labrig.progress import Progress
 from labrig.rig import Rig
 
 #: The figure's file name in the run folder.
@@ -154,8 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                         live=args.live) as run:
             acq = rig.acquire(n_samples=period * args.periods,
                               excitation={"act2": np.tile(one, args.periods)},
-                              progress=_progress)
-            print(file=sys.stderr)
+                              progress=Progress("beam-modes: acquiring", quiet=args.quiet))
             plant = model if model is not None else rig.measured_plant
             f, frf = periodic_frf(acq.actuator("act2"), acq.sensor("sensor"), period, rate)
             found = resonances(f, frf, band)
@@ -219,13 +219,6 @@ def _record(run: Experiment, f: np.ndarray, frf: np.ndarray, table: np.ndarray,
         run.metric("max_abs_error_percent", float(np.nanmax(np.abs(table[:, 3]))), "%")
     run.event("resonances", ", ".join(f"{fm:.3f} Hz" for fm in table[:, 0]) or "none found")
     run.headline("modes_found", int(table.shape[0]), "1")
-
-
-def _progress(done: int, total: int) -> None:
-    percent = 100 * done // total
-    if percent != getattr(_progress, "last", None):
-        _progress.last = percent
-        print(f"\rbeam-modes: acquiring {percent:3d}%", end="", file=sys.stderr, flush=True)
 
 
 def _figure(path: Path, f: np.ndarray, frf: np.ndarray, found: np.ndarray, expected: np.ndarray,

@@ -82,6 +82,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs", help="folder of runs (runs)")
     parser.add_argument("--live", choices=LIVE_MODES, default="save",
                         help="Rerun: save the .rrd, spawn a viewer, serve, or off (save)")
+    parser.add_argument("--quiet", action="store_true", help="no progress (labrig.progress)")
 
 
 @dataclass

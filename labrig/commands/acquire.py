@@ -16,6 +16,7 @@ import numpy as np
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment
 from labrig.live import LIVE_MODES
+from labrig.progress import Progress
 from labrig.rig import Acquisition, Rig
 
 EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITUDE:FREQ_HZ, "
@@ -60,24 +61,6 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
     return name, np.full(n, values[0])
 
 
-class Progress:
-    """A progress line on stderr: ``acquire beam: 42% (0.84 / 2.00 s)``."""
-
-    def __init__(self, label: str, rate_hz: float, stream=None):
-        self.label, self.rate_hz = label, rate_hz
-        self.stream = stream or sys.stderr
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        percent = 100 * done // total
-        if percent != self._last:
-            self._last = percent
-            print(f"\r{self.label}: {percent:3d}% ({done / self.rate_hz:.2f} / "
-                  f"{total / self.rate_hz:.2f} s)", end="", file=self.stream, flush=True)
-        if done >= total:
-            print(file=self.stream, flush=True)
-
-
 def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
                 paced: bool = False, excite: list[str] | tuple[str, ...] = (),
                 progress: bool = True) -> Acquisition:
@@ -96,8 +79,9 @@ def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
             raise LabrigError(f"--excite {spec!r}: {name!r} is not an actuator of rig "
                               f"{rig.name!r} ({', '.join(rig.actuators)})")
         excitation[name] = excitation.get(name, 0.0) + signal
-    return rig.acquire(n_samples=n, sample_rate_hz=rate, paced=paced, excitation=excitation,
-                       progress=Progress(f"acquire {rig.name}", rate) if progress else None)
+    with Progress(f"acquire {rig.name}:", rate_hz=rate, quiet=not progress) as report:
+        return rig.acquire(n_samples=n, sample_rate_hz=rate, paced=paced, excitation=excitation,
+                           progress=report)
 
 
 def format_summary(rig: Rig, acq: Acquisition) -> str:
@@ -188,7 +172,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backend", default=None,
                         help="override the calibration's DAQ backend (e.g. sim)")
     parser.add_argument("--excite", action="append", metavar="SPEC", help=EXCITE_HELP)
-    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress (by default a live line on a terminal, a line every "
+                             "10 %% or 5 s otherwise)")
     parser.add_argument("--out", default="runs", metavar="DIR",
                         help="folder of runs; the run goes to DIR/<run id>/ (default: %(default)s)")
     parser.add_argument("--live", choices=LIVE_MODES, default="save",
