@@ -22,8 +22,8 @@ import math
 import os
 import time
 
-# one BLAS thread unless the caller says otherwise (NOTES.md's AB13DD figures are single-threaded,
-# and threaded small BLAS calls are erratic on a busy machine); must precede importing numpy
+# one BLAS thread unless the caller says otherwise (the AB13DD figures of docs/dependencies.md are
+# single-threaded, and threaded small BLAS calls are erratic on a busy machine); before numpy
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

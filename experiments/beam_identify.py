@@ -80,7 +80,7 @@ PERIOD_S = 1.0          # 1 Hz frequency resolution
 PERIODS = 6             # estimation record; the first is dropped
 VALIDATION_PERIODS = 4  # validation record; the first is dropped
 AMPLITUDE_V = 20.0      # peak patch voltage, well inside -50..+150 V
-BAND_HZ = (3.0, 600.0)  # covers the bending modes below 500 Hz (shared/PHYSICS.md)
+BAND_HZ = (3.0, 600.0)  # covers the bending modes below 500 Hz (docs/physics.md)
 MODEL_MAPS = ("act1, act2 (V at the patches) -> sensor (open-circuit patch voltage, reading "
               "units), sensor front end removed")
 READINGS_MAPS = "act1, act2 (V at the patches) -> sensor readings, sensor front end included"

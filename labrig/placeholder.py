@@ -23,7 +23,7 @@ from labrig.errors import ConfigError
 
 DAMPING_RATIO = 0.01  # placeholder modal damping (1 %), typical of a lightly damped steel structure
 
-# Steel (shared/PHYSICS.md) and PIC255-like patch constants (PHYSICS.md, to be checked against a
+# Steel and PIC255-like patch constants (docs/physics.md, to be checked against a
 # data sheet): d31 = -180 pC/N, s11E = 16.1e-12 m2/N, s12E = -5.7e-12 m2/N.
 RHO_STEEL_KG_M3 = 7850.0
 E_STEEL_PA = 210e9

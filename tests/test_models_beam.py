@@ -10,7 +10,7 @@ import scipy.sparse.linalg as spla
 
 from labrig.models import PIC255, BeamPatch, beam, condense_sensors
 
-EULER_BERNOULLI_HZ = [7.353, 46.08, 129.0, 252.8, 417.9]  # PHYSICS.md, clamped-free
+EULER_BERNOULLI_HZ = [7.353, 46.08, 129.0, 252.8, 417.9]  # docs/physics.md, clamped-free
 
 
 def test_bare_beam_matches_euler_bernoulli_within_half_a_percent():
@@ -35,7 +35,7 @@ def test_mesh_convergence_from_above_with_patches():
 
 def test_three_patches_raise_the_first_mode_to_about_10_hz():
     f1 = beam().frequencies_hz[0]
-    assert 9.0 < f1 < 11.0  # PHYSICS.md: "raise f1 to about 10 Hz"
+    assert 9.0 < f1 < 11.0  # docs/physics.md: "raise f1 to about 10 Hz"
 
 
 def test_mass_and_stiffness_are_symmetric_positive_definite():

@@ -8,7 +8,7 @@ import scipy.linalg as la
 
 from labrig.models import PlatePatch, grid_patches, plate
 
-LAB_HZ = np.array([3.589, 10.533, 22.293, 31.01])  # the lab's plate (PHYSICS.md)
+LAB_HZ = np.array([3.589, 10.533, 22.293, 31.01])  # the lab's plate (docs/physics.md)
 SS = {e: "simply_supported" for e in ("x0", "x1", "y0", "y1")}
 CC = {e: "clamped" for e in ("x0", "x1", "y0", "y1")}
 

@@ -117,7 +117,7 @@ def test_every_exit_of_the_context_manager_zeroes_outputs_and_disables(how, tmp_
 
 
 def test_voltage_mode_front_end_is_a_high_pass_at_one_over_2_pi_r_c(tmp_path: Path) -> None:
-    # 1 MOhm DAQ input on a 50 nF patch: corner at 3.18 Hz (PHYSICS.md).
+    # 1 MOhm DAQ input on a 50 nF patch: corner at 3.18 Hz (docs/physics.md).
     static_beam(tmp_path, gain=[[0.05, 0.0]])
     data = shipped("beam")
     data["rig"]["sample_rate_hz"] = 2000.0

@@ -22,7 +22,7 @@ def _zeros_hz(sys: control.StateSpace) -> np.ndarray:
 
 
 def test_beam_modes_are_the_euler_bernoulli_cantilever_frequencies() -> None:
-    # shared/PHYSICS.md: 7.353, 46.08, 129.02, 252.83, 417.94 Hz for the bare beam.
+    # docs/physics.md: 7.353, 46.08, 129.02, 252.83, 417.94 Hz for the bare beam.
     np.testing.assert_allclose(_modes_hz(beam_placeholder()),
                                [7.353, 46.08, 129.02, 252.83, 417.94], rtol=1e-3)
     p = np.asarray(beam_placeholder().poles())

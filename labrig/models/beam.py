@@ -63,7 +63,7 @@ DEFAULT_BEAM_PATCHES = (
     BeamPatch("sensor", "sensor", 0.010, face="bottom"),
 )
 """The lab beam's patches: Act1 10-60 mm from the clamp (top), Act2 110-160 mm (top), the sensor
-collocated with Act1 on the bottom; 50 x 25 x 0.5 mm each (the size in PHYSICS.md)."""
+collocated with Act1 on the bottom; 50 x 25 x 0.5 mm each (the size in docs/physics.md)."""
 
 
 class BeamModel(PiezoModel):
@@ -127,8 +127,8 @@ def beam(
 ) -> BeamModel:
     """The FEM of a clamped-free steel beam with piezo patches.
 
-    Defaults are the lab beam (PHYSICS.md): 250 x 28 x 0.55 mm steel, E = 210 GPa, rho = 7850 kg/m3,
-    patches ``DEFAULT_BEAM_PATCHES`` of PIC255
+    Defaults are the lab beam (docs/physics.md): 250 x 28 x 0.55 mm steel, E = 210 GPa,
+    rho = 7850 kg/m3, patches ``DEFAULT_BEAM_PATCHES`` of PIC255
     (the patch material of calibrations/beam.toml). ``patches=()`` gives the bare beam.
 
     Args:

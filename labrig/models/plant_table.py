@@ -1,7 +1,7 @@
 """Build the plant of a rig from the ``[plant]`` table of its calibration file (``source = "fem"``).
 
 Sub-tables owned by the models part (every key optional unless stated; defaults are the lab rigs of
-PHYSICS.md and the PIC255 data sheet):
+docs/physics.md and the PIC255 data sheet):
 
 - ``[plant.structure]``: ``kind`` (required: "beam", "plate" or "ansys"). Beam: ``length_m``,
   ``width_m``, ``thickness_m``, ``youngs_modulus_pa``, ``density_kg_m3``, ``n_elements``. Plate:
