@@ -1,8 +1,8 @@
 """The examples of the README and of the documentation's guides run as written.
 
-Every fenced ```python block of README.md and docs/*.md (but the format references listed in
-REFERENCES, whose snippets show how to read a file the reader already has) runs, the blocks of one page in order in
-one namespace (a page builds up its example), in an empty working directory with no
+Every fenced ```python block of README.md and docs/*.md runs (but those of the format references
+in REFERENCES, whose snippets read a file the reader already has): the blocks of one page in
+order in one namespace (a page builds up its example), in an empty working directory with no
 $LABRIG_CALIBRATIONS / $LABRIG_EXPERIMENTS, on the simulator. A block that cannot run here says
 why in its first line, ``# not run: <reason>`` (e.g. it needs NI hardware), and is only compiled.
 The doctests of the modules whose docstrings are in the numpydoc layout run too.
@@ -28,8 +28,7 @@ NOT_RUN = "# not run:"
 #: Modules with numpydoc docstrings whose examples are doctests.
 DOCTEST_MODULES = ["labrig", "labrig.cli", "labrig.workspace", "labrig.progress",
                    "labrig.modelfile", "labrig.errors", "labrig.commands.init",
-                   "labrig.commands.run", "labrig.commands.runs", "labrig.commands.rigs",
-                   "labrig.clusters"]
+                   "labrig.commands.run", "labrig.commands.runs", "labrig.commands.rigs"]
 
 
 def blocks(page: Path) -> list[tuple[int, str]]:

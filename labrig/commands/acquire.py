@@ -24,12 +24,37 @@ EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITU
 
 
 def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarray]:
-    """Parse one ``--excite`` spec into ``(actuator, samples)`` of length ``n`` (V at the patch).
+    """Parse one ``--excite`` spec into the actuator's name and its samples.
 
-    Example:
-        >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
-        >>> name, round(float(x.max()), 1)
-        ('act2', 20.0)
+    Parameters
+    ----------
+    spec
+        ``ACT:sine:AMPLITUDE:FREQ_HZ``, ``ACT:chirp:AMPLITUDE:F0_HZ:F1_HZ`` (logarithmic),
+        ``ACT:noise:RMS[:SEED]`` or ``ACT:dc:VOLTS`` (V at the patch, Hz).
+    n
+        Number of samples.
+    rate_hz
+        Sample rate, Hz.
+
+    Returns
+    -------
+    tuple of (str, numpy.ndarray)
+        The actuator's name and ``n`` samples, V at the patch.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        The spec is malformed; the message quotes it and says what was expected.
+
+    Examples
+    --------
+    >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
+    >>> name, round(float(x.max()), 1)
+    ('act2', 20.0)
+    >>> excitation_signal("act2:square:20", 10, 5000.0)
+    Traceback (most recent call last):
+    ...
+    labrig.errors.LabrigError: --excite 'act2:square:20': kind must be one of sine, chirp, noise, dc
     """
     parts = spec.split(":")
     if len(parts) < 3:
@@ -64,9 +89,39 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
 def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
                 paced: bool = False, excite: list[str] | tuple[str, ...] = (),
                 progress: bool = True) -> Acquisition:
-    """The acquisition of ``labrig acquire`` on an opened ``rig`` (``excite``: ``--excite`` specs).
+    """The acquisition of ``labrig acquire`` on an opened rig.
 
-    Example: ``with Rig.open("beam") as rig: acq = acquisition(rig, 2.0, excite=["act2:dc:5"])``.
+    Parameters
+    ----------
+    rig
+        An opened rig.
+    duration_s
+        Length, s.
+    rate_hz
+        Sample rate, Hz (default: the rig's).
+    paced
+        Follow the wall clock.
+    excite
+        ``--excite`` specs (see :func:`excitation_signal`); specs for one actuator add up.
+    progress
+        Report progress on stderr (see :class:`labrig.progress.Progress`).
+
+    Returns
+    -------
+    labrig.rig.Acquisition
+        Every sensor and actuator, in their units.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        A bad duration or spec, or an actuator the rig does not have.
+
+    Examples
+    --------
+    >>> with Rig.open("beam") as rig:
+    ...     acq = acquisition(rig, 0.2, excite=["act2:dc:5"], progress=False)
+    >>> acq.sensors.shape, float(acq.actuator("act2").max())
+    ((1000, 1), 5.0)
     """
     rate = float(rate_hz or rig.sample_rate_hz)
     if not duration_s > 0:
@@ -100,10 +155,26 @@ def format_summary(rig: Rig, acq: Acquisition) -> str:
 
 
 def seeded_specs(specs: list[str] | tuple[str, ...]) -> tuple[list[str], dict[str, int]]:
-    """``--excite`` specs with a seed added to every unseeded ``noise`` spec, and the seeds by
-    name (``excite_<ACT>``), so a run file records how to repeat the excitation.
+    """``--excite`` specs with a seed added to every unseeded ``noise`` spec.
 
-    Example: ``seeded_specs(["act2:noise:3"])`` -> ``(["act2:noise:3:<seed>"], {...})``.
+    Parameters
+    ----------
+    specs
+        ``--excite`` specs.
+
+    Returns
+    -------
+    tuple of (list of str, dict)
+        The specs, each ``noise`` spec with its seed, and the seeds by name (``excite_<ACT>``),
+        which the run file records so the excitation can be repeated.
+
+    Examples
+    --------
+    >>> seeded_specs(["act2:noise:3:7", "act1:dc:1"])
+    (['act2:noise:3:7', 'act1:dc:1'], {'excite_act2': 7})
+    >>> specs, seeds = seeded_specs(["act2:noise:3"])
+    >>> specs[0] == f"act2:noise:3:{seeds['excite_act2']}"
+    True
     """
     out, seeds = [], {}
     for spec in specs:
@@ -119,7 +190,22 @@ def seeded_specs(specs: list[str] | tuple[str, ...]) -> tuple[list[str], dict[st
 
 
 def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
-    """Refuse bad ``--excite`` specs before the run starts (so no run file records a typo)."""
+    """Refuse bad ``--excite`` specs before the run starts (so no run file records a typo).
+
+    Parameters
+    ----------
+    rig
+        The opened rig.
+    specs
+        ``--excite`` specs.
+    rate_hz
+        The acquisition's sample rate, Hz.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        A spec is malformed or names an actuator the rig does not have.
+    """
     for spec in specs:
         name, _ = excitation_signal(spec, 2, rate_hz)
         if name not in rig.actuators:
@@ -128,6 +214,7 @@ def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Acquire, record the run and print the summary (``labrig acquire``); returns 0."""
     with Rig.open(args.rig, backend=args.backend) as rig:
         rate = float(args.rate or rig.sample_rate_hz)
         if not args.duration > 0:
@@ -154,6 +241,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``labrig acquire`` to the ``labrig`` parser's sub-commands."""
     parser = subparsers.add_parser(
         "acquire", help="acquire every sensor of a rig for a while",
         description="Acquire every sensor of RIG (a rig name such as 'beam', or a calibration "

@@ -1,4 +1,14 @@
-"""``labrig rigs``: list the rigs (calibration files) with their backends and channels."""
+"""``labrig rigs``: list the rigs (calibration files) with their backends and channels.
+
+Examples
+--------
+>>> from labrig.cli import main
+>>> main(["rigs"])  # doctest: +ELLIPSIS
+beam: 2 actuators, 1 sensors, daq sim, amplifier sim, 5000 Hz, max 150 V, plant fem
+  file: .../beam.toml
+...
+0
+"""
 
 from __future__ import annotations
 
@@ -34,7 +44,28 @@ def _channels(cal: Calibration) -> tuple[str, str]:
 def format_rig(cal: Calibration, width: int = 100) -> str:
     """The listing of one rig: name, backends, rate, plant source, file, then its channels.
 
-    Example: ``print(format_rig(load_calibration(find_calibration("beam"))))``.
+    Parameters
+    ----------
+    cal
+        A loaded calibration.
+    width
+        The width the channel lists are wrapped to (characters).
+
+    Returns
+    -------
+    str
+        The lines ``labrig rigs`` prints for the rig (many channels with equal settings are
+        shown as one range, e.g. ``act01..act25 on ao0..ao24``).
+
+    Examples
+    --------
+    >>> from labrig.calibration import find_calibration
+    >>> print(format_rig(load_calibration(find_calibration("plate"))))  # doctest: +ELLIPSIS
+    plate: 25 actuators, 25 sensors, daq sim, amplifier sim, ...
+      file: .../plate.toml
+      ...
+      actuators: act01..act25 on ao0..ao24 (...)
+      sensors: sen01..sen25 on ai0..ai24 (...)
     """
     head = (f"{cal.name}: {len(cal.actuators)} actuators, {len(cal.sensors)} sensors, "
             f"daq {cal.daq.backend}, amplifier {cal.amplifier.backend}, "
@@ -51,6 +82,13 @@ def format_rig(cal: Calibration, width: int = 100) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Print every rig found (``labrig rigs``).
+
+    Returns
+    -------
+    int
+        0, or 1 when no calibration file is found or one is invalid (listed with its error).
+    """
     found = list_calibrations()
     if not found:
         print(f"no calibration files in {', '.join(map(str, calibration_dirs()))}")
@@ -67,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``labrig rigs`` to the ``labrig`` parser's sub-commands."""
     parser = subparsers.add_parser(
         "rigs", help="list the rigs with their channels",
         description="List every rig whose calibration file is found ($LABRIG_CALIBRATIONS, the "

@@ -105,12 +105,37 @@ def listing() -> str:
 
 
 def run_experiment(name: str, argv: list[str]) -> int:
-    """Import ``experiments/<name>.py`` and return ``main(argv)``, run with OpenBLAS on one
+    """Import the experiment script ``name`` and return ``main(argv)``, run with OpenBLAS on one
     thread (see the module docstring).
 
-    Example::
+    Parameters
+    ----------
+    name
+        The experiment's name (``beam-80hz`` or ``beam_80hz``), looked up in
+        :func:`experiments_dirs`.
+    argv
+        The script's arguments.
 
-        status = run_experiment("beam-80hz", ["--all", "--out", "runs"])
+    Returns
+    -------
+    int
+        The script's exit code.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        No such experiment (the message lists those found), or a script without ``main``.
+
+    Examples
+    --------
+    >>> run_experiment("beam-80hz", ["--help"])  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    SystemExit: 0
+    >>> run_experiment("no-such-experiment", [])  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    labrig.errors.LabrigError: no experiment 'no-such-experiment'; experiments in ...
     """
     found = available()
     key = name.replace("_", "-")
@@ -133,10 +158,13 @@ def run_experiment(name: str, argv: list[str]) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``args.experiment`` with ``args.args`` (``labrig run``); its exit code."""
     return run_experiment(args.experiment, args.args)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``labrig run`` to the ``labrig`` parser's sub-commands (its epilog lists the
+    experiments found)."""
     parser = subparsers.add_parser(
         "run", help="run an experiment script of experiments/",
         description="Run the experiment NAME (experiments/<NAME with - as _>.py, or from "

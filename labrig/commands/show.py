@@ -30,8 +30,36 @@ DEFAULT_WAIT_S = 2.0
 
 
 def resolve_run(run: str, folder: str | Path = DEFAULT_FOLDER) -> Path:
-    """The run file named by ``run``: a file, a run folder, or a run id (or a unique prefix of
-    one) in ``folder``. Example: ``resolve_run("20261212T0501")``."""
+    """The run file named by ``run``.
+
+    Parameters
+    ----------
+    run
+        A run file, a run folder, or a run id (or a unique prefix of one) in ``folder``.
+    folder
+        The folder of runs the id is looked up in.
+
+    Returns
+    -------
+    pathlib.Path
+        The run file.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        No such file or id, or a prefix matching several runs (some are named).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from labrig.store import RunWriter
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> with RunWriter(folder / "20261212T050102Z-3fa9c1" / "run.h5",
+    ...                {"experiment": "demo", "run_id": "20261212T050102Z-3fa9c1"}):
+    ...     pass
+    >>> resolve_run("20261212T0501", folder).parent.name
+    '20261212T050102Z-3fa9c1'
+    """
     path = Path(run)
     if path.is_file():
         return path
@@ -55,7 +83,19 @@ def resolve_run(run: str, folder: str | Path = DEFAULT_FOLDER) -> Path:
 
 
 def stream_summary(stream: Stream) -> list[dict[str, str]]:
-    """Per channel: unit, mean, RMS, min, max, computed over the whole stream in slices."""
+    """Per channel: unit, mean, RMS, min, max, computed over the whole stream in slices.
+
+    Parameters
+    ----------
+    stream
+        A stream of a run file (read ``SUMMARY_ROWS`` rows at a time).
+
+    Returns
+    -------
+    list of dict
+        One row per channel, keys ``channel``, ``unit``, ``mean``, ``rms``, ``min``, ``max``
+        (formatted numbers; empty for an empty stream).
+    """
     n, k = stream.shape
     total = np.zeros(k)
     squares = np.zeros(k)
@@ -86,7 +126,20 @@ def _model_line(name: str, sys: Any) -> str:
 
 
 def describe(run: RunFile, max_events: int = 50) -> str:
-    """The text ``labrig show`` prints for ``run``."""
+    """The text ``labrig show`` prints for ``run``.
+
+    Parameters
+    ----------
+    run
+        An open run file (live, finished or left by a killed writer).
+    max_events
+        Show at most the last this many events.
+
+    Returns
+    -------
+    str
+        Metadata, streams with their per-channel summary, events and results.
+    """
     meta = run.metadata
     lines = [f"run {run.run_id}  ({run.path})"]
 
@@ -164,15 +217,32 @@ def describe(run: RunFile, max_events: int = 50) -> str:
 def is_traffic_log(path: str | Path) -> bool:
     """Whether ``path`` names a CAN traffic log (``*.can.blf`` or ``*.can.asc``).
 
-    Example:
-        >>> is_traffic_log("runs/r1/run.can.blf"), is_traffic_log("runs/r1/run.h5")
-        (True, False)
+    Examples
+    --------
+    >>> is_traffic_log("runs/r1/run.can.blf"), is_traffic_log("runs/r1/run.h5")
+    (True, False)
     """
     return any(Path(path).name.lower().endswith(f".can.{fmt}") for fmt in TRAFFIC_FORMATS)
 
 
 def traffic_logs(run_path: str | Path) -> list[Path]:
-    """The CAN traffic logs lying next to a run file (``run.h5`` -> ``run.can.blf``, ...)."""
+    """The CAN traffic logs lying next to a run file (``run.h5`` -> ``run.can.blf``, ...).
+
+    Parameters
+    ----------
+    run_path
+        The run file.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The logs that exist, in the order of ``TRAFFIC_FORMATS``.
+
+    Examples
+    --------
+    >>> traffic_logs("/no/such/run.h5")
+    []
+    """
     run_path = Path(run_path)
     found = [run_path.with_name(f"{run_path.stem}.can.{fmt}") for fmt in TRAFFIC_FORMATS]
     return [p for p in found if p.is_file()]
@@ -181,9 +251,22 @@ def traffic_logs(run_path: str | Path) -> list[Path]:
 def calibration_bitrate(calibration_text: str) -> int | None:
     """The CAN bitrate (bit/s) a calibration's ``[amplifier.canamp] bitrate`` sets, if any.
 
-    Example:
-        >>> calibration_bitrate('[amplifier.canamp]\\nbitrate = 500000')
-        500000
+    Parameters
+    ----------
+    calibration_text
+        The calibration file's text (as a run file records it).
+
+    Returns
+    -------
+    int or None
+        The bitrate, or ``None`` when the text sets none (or is not valid TOML).
+
+    Examples
+    --------
+    >>> calibration_bitrate('[amplifier.canamp]\\nbitrate = 500000')
+    500000
+    >>> calibration_bitrate("[rig]") is None
+    True
     """
     try:
         table = tomllib.loads(calibration_text)
@@ -195,8 +278,25 @@ def calibration_bitrate(calibration_text: str) -> int | None:
 
 
 def traffic_text(path: Path, bitrate_bps: float) -> str:
-    """The traffic summary ``labrig show`` prints for one log (``bitrate_bps`` for the bus load);
-    a log that cannot be read raises LabrigError naming it."""
+    """The traffic summary ``labrig show`` prints for one log.
+
+    Parameters
+    ----------
+    path
+        A ``*.can.blf`` or ``*.can.asc`` log.
+    bitrate_bps
+        The bus bitrate the bus load is computed for, bit/s.
+
+    Returns
+    -------
+    str
+        Frames per identifier, error frames, bus load.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        The log cannot be read; the message names it.
+    """
     from drivers.canamp.traffic import show
 
     try:
@@ -227,6 +327,18 @@ def _show_log(args: argparse.Namespace, path: Path) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Show ``args.run`` (``labrig show``).
+
+    Returns
+    -------
+    int
+        0.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        The run cannot be found or read (see :func:`resolve_run`), or a bad ``--wait``.
+    """
     if is_traffic_log(args.run):
         return _show_log(args, Path(args.run))
     if not (args.wait >= 0):
@@ -250,6 +362,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``labrig show`` to the ``labrig`` parser's sub-commands."""
     parser = subparsers.add_parser(
         "show", help="print one run's metadata, streams, events and results",
         description="Print a run's metadata, its streams (shape, rate and a per-channel "
