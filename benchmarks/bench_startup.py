@@ -13,7 +13,8 @@ the run file (target under 2.5 s), measured from this process by polling the run
 reading the live file with labrig's SWMR reader (:func:`labrig.store.read_run`), printed beside
 the anchor's time and the time to import what the command imports
 (``import labrig.commands.acquire, drivers.sim``) in the same run; the acquisition is then
-interrupted (SIGINT, a clean abort). The load average is printed next to every figure.
+stopped by SIGTERM (a clean abort: the run ends as "aborted"). The load average is printed next
+to every figure.
 
     python benchmarks/bench_startup.py [--repeats 7] [--cold] [--acquire-repeats 3]
 """
@@ -126,8 +127,8 @@ def first_flush(env: dict[str, str], timeout_s: float = 60.0) -> tuple[float, fl
                         pass  # being laid out: poll again
                 time.sleep(0.005)
         finally:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=30)
+            proc.send_signal(signal.SIGTERM)  # a clean abort (SIGINT may be ignored in background)
+            proc.wait(timeout=120)
 
 
 def acquire(repeats: int, cold: bool, env: dict[str, str]) -> None:

@@ -2,16 +2,16 @@
 
 Plain functions over numpy arrays and ``control.StateSpace`` models: the amplitude of a sinusoid at
 a known frequency, the reduction between two amplitudes, Bode data, impulse-response metrics and
-modal tables.
+modal tables, the pairing of open-loop with closed-loop modes, closed loops by signal names.
 
-Example::
-
-    >>> import numpy as np
-    >>> fs = 5000.0
-    >>> t = np.arange(0, 1, 1 / fs)
-    >>> a, phase = amplitude_at(2.0 * np.sin(2 * np.pi * 80 * t), fs, 80.0)
-    >>> round(a, 6)
-    2.0
+Examples
+--------
+>>> import numpy as np
+>>> fs = 5000.0
+>>> t = np.arange(0, 1, 1 / fs)
+>>> a, phase = amplitude_at(2.0 * np.sin(2 * np.pi * 80 * t), fs, 80.0)
+>>> round(a, 6)
+2.0
 """
 
 from __future__ import annotations
@@ -25,8 +25,32 @@ import numpy as np
 
 
 def whole_period_window(n_samples: int, sample_rate_hz: float, frequency_hz: float) -> int:
-    """Samples in the longest window of at most ``n_samples`` that holds whole periods of
-    ``frequency_hz`` (rounded to the nearest sample); at least one period is required."""
+    """Samples in the longest window of at most ``n_samples`` holding whole periods.
+
+    Parameters
+    ----------
+    n_samples
+        Samples available.
+    sample_rate_hz, frequency_hz
+        Sample rate and the sinusoid's frequency, Hz.
+
+    Returns
+    -------
+    int
+        The whole periods' length in samples, rounded to the nearest sample.
+
+    Raises
+    ------
+    ValueError
+        Not even one period fits.
+
+    Examples
+    --------
+    >>> whole_period_window(1000, 5000.0, 80.0)   # 16 periods of 62.5 samples
+    1000
+    >>> whole_period_window(1100, 5000.0, 80.0)
+    1062
+    """
     periods = int(np.floor(n_samples * frequency_hz / sample_rate_hz))
     if periods < 1:
         raise ValueError(
@@ -43,12 +67,40 @@ def amplitude_at(
     t_start_s: float | None = None,
     t_stop_s: float | None = None,
 ) -> tuple[float, float]:
-    """Peak amplitude and phase (rad, of a cosine) of the component of ``signal`` at
-    ``frequency_hz``.
+    """Peak amplitude and phase of the component of ``signal`` at ``frequency_hz``.
 
     Lock-in (single-bin discrete Fourier transform) over the longest window of whole periods inside
-    ``[t_start_s, t_stop_s)`` (seconds from the first sample), after removing the window's mean, so
-    there is no leakage from the sinusoid itself. ``signal`` is 1-D (samples,).
+    ``[t_start_s, t_stop_s)``, after removing the window's mean, so there is no leakage from the
+    sinusoid itself.
+
+    Parameters
+    ----------
+    signal
+        1-D record (samples,).
+    sample_rate_hz
+        Its sample rate, Hz.
+    frequency_hz
+        The frequency looked at, Hz (below Nyquist).
+    t_start_s, t_stop_s
+        The window, seconds from the first sample (default: the whole record).
+
+    Returns
+    -------
+    tuple of (float, float)
+        Peak amplitude (the signal's unit) and phase of a cosine (rad).
+
+    Raises
+    ------
+    ValueError
+        A signal that is not 1-D, a frequency at or above Nyquist, or a window outside the record.
+
+    Examples
+    --------
+    >>> fs = 1000.0
+    >>> t = np.arange(2000) / fs
+    >>> a, ph = amplitude_at(0.5 * np.cos(2 * np.pi * 50 * t + 0.3), fs, 50.0, 0.5, 2.0)
+    >>> round(a, 6), round(ph, 6)
+    (0.5, 0.3)
     """
     x = np.asarray(signal, dtype=float)
     if x.ndim != 1:
@@ -76,7 +128,14 @@ def amplitude_at(
 
 @dataclass(frozen=True)
 class Reduction:
-    """How much a controller reduced an amplitude: ``after / before`` as a percentage and in dB."""
+    """How much a controller reduced an amplitude: ``after / before`` as a percentage and in dB.
+
+    Examples
+    --------
+    >>> r = Reduction(1.0, 0.2)
+    >>> round(r.percent, 6), round(r.db, 2)
+    (80.0, -13.98)
+    """
 
     before: float
     after: float
@@ -93,7 +152,30 @@ class Reduction:
 
 
 def reduction(before: float, after: float) -> Reduction:
-    """The reduction from amplitude ``before`` to amplitude ``after`` (both positive)."""
+    """The reduction from amplitude ``before`` to amplitude ``after``.
+
+    Parameters
+    ----------
+    before
+        The amplitude without control (positive).
+    after
+        The amplitude with control (non-negative).
+
+    Returns
+    -------
+    Reduction
+        With ``.percent`` and ``.db``.
+
+    Raises
+    ------
+    ValueError
+        ``before`` is not positive or ``after`` is negative.
+
+    Examples
+    --------
+    >>> round(reduction(0.14, 0.0028).percent, 3)
+    98.0
+    """
     if not before > 0:
         raise ValueError(f"before must be a positive amplitude, got {before!r}")
     if not after >= 0:
@@ -114,21 +196,43 @@ def spectrum_ratio(
 
     Welch's averaged periodogram (Welch 1967, "The use of fast Fourier transform for the
     estimation of power spectra"; Hann window, ``segment_s`` seconds, half overlap) of each
-    1-D record (samples,), averaged over fractional-octave bands (``bands_per_octave``, widened
-    to at least ``min_bins`` frequency bins so that each ratio averages enough of the spectrum to
-    be steady) inside ``band_hz`` (default: one segment's resolution to 0.45 times the rate)
-    before the ratio. Used
-    on a sensor record with the controller off and on: where sensor noise is the only excitation,
-    the ratio is the magnitude of the loop's sensitivity, ``y = S n``. Returns the bands' centre
-    frequencies (Hz) and the ratios, both of shape (bands,).
+    record, averaged over fractional-octave bands before the ratio. Used on a sensor record with
+    the controller off and on: where sensor noise is the only excitation, the ratio is the
+    magnitude of the loop's sensitivity, ``y = S n``.
 
-    Example::
+    Parameters
+    ----------
+    before, after
+        1-D records (samples,), e.g. the sensor with the controller off and on.
+    sample_rate_hz
+        Their sample rate, Hz.
+    segment_s
+        Welch segment length, s (the frequency resolution is its inverse).
+    bands_per_octave
+        Fractional-octave bands per octave.
+    band_hz
+        (low, high) band analysed, Hz (default: one segment's resolution to 0.45 times the rate).
+    min_bins
+        Each band is widened to at least this many frequency bins, so that each ratio averages
+        enough of the spectrum to be steady.
 
-        >>> rng = np.random.default_rng(0)
-        >>> f, r = spectrum_ratio(rng.standard_normal(50000), 0.5 * rng.standard_normal(50000),
-        ...                       5000.0)
-        >>> bool(np.all(np.abs(r - 0.5) < 0.1))
-        True
+    Returns
+    -------
+    tuple of (numpy.ndarray, numpy.ndarray)
+        The bands' centre frequencies (Hz) and the ratios, both of shape (bands,).
+
+    Raises
+    ------
+    ValueError
+        Records that are not 1-D or too short for two segments, or a bad band or count.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> f, r = spectrum_ratio(rng.standard_normal(50000), 0.5 * rng.standard_normal(50000),
+    ...                       5000.0)
+    >>> bool(np.all(np.abs(r - 0.5) < 0.1))
+    True
     """
     from scipy.signal import welch
 
@@ -173,22 +277,45 @@ def loop_sensitivity(
     latency_samples: int = 1,
     sign: float = 1.0,
 ) -> np.ndarray:
-    """Sensitivity ``S = 1 / (1 - sign z^-latency G K)`` of a sampled SISO loop, shape (freqs,).
+    """Sensitivity ``S = 1 / (1 - sign z^-latency G K)`` of a sampled SISO loop.
 
-    ``controller`` K is discrete (``dt`` > 0), one input (the measurement) and one output (the
-    command); ``plant`` G maps that command (the input named like K's output) to that measurement
-    (the output named like K's input); other inputs and outputs are ignored. A continuous plant
-    is sampled with a zero-order hold at K's ``dt`` (the DAC's hold), a discrete one must have
-    K's ``dt``. ``u = sign K y`` with ``latency_samples`` samples between reading and writing
-    (``sign = +1``: the commands are added, as :class:`labrig.controllers.StateSpaceController`
-    does). ``|S|`` is the factor by which the closed loop scales a disturbance at the sensor.
+    ``u = sign K y`` with ``latency_samples`` samples between reading and writing (``sign = +1``:
+    the commands are added, as :class:`labrig.controllers.StateSpaceController` does). ``|S|`` is
+    the factor by which the closed loop scales a disturbance at the sensor.
 
-    Example::
+    Parameters
+    ----------
+    plant
+        G, mapping the command (the input named like K's output) to the measurement (the output
+        named like K's input); other inputs and outputs are ignored. A continuous plant is
+        sampled with a zero-order hold at K's ``dt`` (the DAC's hold), a discrete one must have
+        K's ``dt``.
+    controller
+        K, discrete (``dt`` > 0), one input (the measurement) and one output (the command).
+    frequencies_hz
+        1-D frequencies from 0 to Nyquist, Hz.
+    latency_samples
+        Samples between reading and writing.
+    sign
+        The loop's sign convention, +1 or -1.
 
-        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["u"], outputs=["y"])
-        >>> K = control.ss([], [], [], [[-0.5]], 1e-3, inputs=["y"], outputs=["u"])
-        >>> round(float(abs(loop_sensitivity(G, K, np.array([1e-3]))[0])), 4)  # 1 / (1 + 0.5)
-        0.6667
+    Returns
+    -------
+    numpy.ndarray
+        Complex ``S`` at each frequency, shape (freqs,).
+
+    Raises
+    ------
+    ValueError
+        A controller that is not discrete SISO, a bad latency, mismatched ``dt`` or frequencies
+        beyond Nyquist.
+
+    Examples
+    --------
+    >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["u"], outputs=["y"])
+    >>> K = control.ss([], [], [], [[-0.5]], 1e-3, inputs=["y"], outputs=["u"])
+    >>> round(float(abs(loop_sensitivity(G, K, np.array([1e-3]))[0])), 4)  # 1 / (1 + 0.5)
+    0.6667
     """
     if not (controller.isdtime(strict=True) and controller.ninputs == controller.noutputs == 1):
         raise ValueError("controller must be a discrete SISO control.StateSpace (dt > 0)")
@@ -218,9 +345,33 @@ def bode_data(
     input: int | str = 0,
     output: int | str = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Magnitude (dB) and unwrapped phase (degrees) of one channel at ``frequencies_hz``.
+    """Magnitude (dB) and unwrapped phase (degrees) of one channel.
 
-    ``input`` and ``output`` are indices or the model's signal names.
+    Parameters
+    ----------
+    sys
+        The model.
+    frequencies_hz
+        Frequencies, Hz.
+    input, output
+        The channel: indices or the model's signal names.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, numpy.ndarray)
+        Magnitude in dB and phase in degrees, each of the shape of ``frequencies_hz``.
+
+    Raises
+    ------
+    ValueError
+        An unknown signal name or an index out of range.
+
+    Examples
+    --------
+    >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["u"], outputs=["y"])
+    >>> mag, phase = bode_data(G, np.array([0.0, 1 / (2 * np.pi)]), "u", "y")
+    >>> mag.round(2), phase.round(1)
+    (array([ 0.  , -3.01]), array([  0., -45.]))
     """
     f = np.asarray(frequencies_hz, dtype=float)
     i = _index(sys.input_labels, input, "input")
@@ -244,7 +395,7 @@ def _index(labels: list[str], which: int | str, what: str) -> int:
 
 @dataclass(frozen=True)
 class ImpulseMetrics:
-    """Peak absolute value, its time, and the settling time to a fraction of the peak."""
+    """Peak absolute value, its time (s), and the settling time (s) to a fraction of the peak."""
 
     peak: float
     peak_time_s: float
@@ -253,10 +404,33 @@ class ImpulseMetrics:
 
 
 def impulse_metrics(t: np.ndarray, y: np.ndarray, settle_fraction: float = 0.01) -> ImpulseMetrics:
-    """Metrics of an impulse response ``y(t)`` (1-D arrays of equal length).
+    """Peak and settling time of an impulse response ``y(t)``.
 
-    The settling time is the last time ``|y|`` exceeds ``settle_fraction`` times its peak (1 % by
-    default); ``inf`` when the response is still above that level at the end of the record.
+    Parameters
+    ----------
+    t, y
+        1-D arrays of equal length (at least 2): times (s) and the response.
+    settle_fraction
+        The level, as a fraction of the peak, the response must stay below.
+
+    Returns
+    -------
+    ImpulseMetrics
+        The settling time is the first sample after the last time ``|y|`` exceeds
+        ``settle_fraction`` times its peak; ``inf`` when the response is still above that level
+        at the end of the record.
+
+    Raises
+    ------
+    ValueError
+        Arrays of different or too short lengths, or a fraction outside (0, 1).
+
+    Examples
+    --------
+    >>> t = np.arange(0, 10, 0.01)
+    >>> m = impulse_metrics(t, np.exp(-t) * np.cos(20 * t))
+    >>> m.peak, round(m.settling_time_s, 1)
+    (1.0, 4.6)
     """
     t = np.asarray(t, dtype=float)
     y = np.abs(np.asarray(y, dtype=float))
@@ -284,7 +458,24 @@ class Mode:
 def modal_table(sys: control.StateSpace, max_frequency_hz: float | None = None) -> list[Mode]:
     """The oscillatory modes of ``sys`` (one per complex-conjugate pair), by ascending frequency.
 
-    Discrete poles ``z`` are mapped with ``s = log(z) / dt``. Real poles are not listed.
+    Parameters
+    ----------
+    sys
+        A continuous or discrete model; discrete poles ``z`` are mapped with ``s = log(z) / dt``.
+    max_frequency_hz
+        Leave out modes above this frequency, Hz.
+
+    Returns
+    -------
+    list of Mode
+        Natural frequency (Hz) and damping ratio of each pair. Real poles are not listed.
+
+    Examples
+    --------
+    >>> w = 2 * np.pi * 10.0
+    >>> G = control.ss([[0.0, 1.0], [-w * w, -2 * 0.02 * w]], [[0.0], [1.0]], [[1.0, 0.0]], 0)
+    >>> [(round(m.frequency_hz, 6), round(m.damping, 6)) for m in modal_table(G)]
+    [(10.0, 0.02)]
     """
     poles = np.linalg.eigvals(np.asarray(sys.A)) if np.size(sys.A) else np.array([])
     if sys.isdtime(strict=True):
@@ -310,9 +501,25 @@ def frequency_shifts(
     open-loop with closed-loop modes (where a controller adds heavily damped pairs of its own)
     use :func:`match_modes`.
 
-    Example:
-        >>> frequency_shifts([Mode(10.0, 0.01)], [Mode(10.5, 0.02), Mode(30.0, 0.01)])
-        [(10.0, 10.5, 5.0)]
+    Parameters
+    ----------
+    reference, modified
+        The two mode lists (e.g. from :func:`modal_table`).
+
+    Returns
+    -------
+    list of tuple of (float, float, float)
+        Per reference mode: its frequency, the nearest modified frequency (Hz), the shift (%).
+
+    Raises
+    ------
+    ValueError
+        ``modified`` is empty.
+
+    Examples
+    --------
+    >>> frequency_shifts([Mode(10.0, 0.01)], [Mode(10.5, 0.02), Mode(30.0, 0.01)])
+    [(10.0, 10.5, 5.0)]
     """
     out = []
     new = np.array([m.frequency_hz for m in modified])
@@ -330,13 +537,35 @@ def rms(
     t_start_s: float | None = None,
     t_stop_s: float | None = None,
 ) -> float:
-    """Root mean square of a 1-D ``signal`` (samples,), over ``[t_start_s, t_stop_s)`` (seconds
-    from the first sample, which needs ``sample_rate_hz``) or the whole record. The mean is not
-    removed: after an impulse the vibration's own mean belongs to it.
+    """Root mean square of a record, over a window or the whole record.
 
-    Example:
-        >>> round(rms(np.array([3.0, -3.0, 3.0, -3.0])), 6)
-        3.0
+    The mean is not removed: after an impulse the vibration's own mean belongs to it.
+
+    Parameters
+    ----------
+    signal
+        1-D record (samples,).
+    sample_rate_hz
+        Its sample rate, Hz; needed only to select a window.
+    t_start_s, t_stop_s
+        The window ``[t_start_s, t_stop_s)``, seconds from the first sample.
+
+    Returns
+    -------
+    float
+        The RMS, in the signal's unit.
+
+    Raises
+    ------
+    ValueError
+        An empty or not 1-D signal, a window without a sample rate, or outside the record.
+
+    Examples
+    --------
+    >>> round(rms(np.array([3.0, -3.0, 3.0, -3.0])), 6)
+    3.0
+    >>> rms(np.array([0.0, 0.0, 4.0, 4.0]), 1.0, 2.0, 4.0)
+    4.0
     """
     x = np.asarray(signal, dtype=float)
     if x.ndim != 1 or x.size == 0:
@@ -366,10 +595,11 @@ class ModeMatch(NamedTuple):
     damping ratio, frequency shift (% of the reference frequency) and the relative s-plane
     distance of the two poles, each ``nan`` when ``matched`` is ``None``.
 
-    Example:
-        >>> m = ModeMatch(Mode(10.0, 0.01), Mode(10.5, 0.05))
-        >>> round(m.shift_percent, 6), m.damping
-        (5.0, 0.05)
+    Examples
+    --------
+    >>> m = ModeMatch(Mode(10.0, 0.01), Mode(10.5, 0.05))
+    >>> round(m.shift_percent, 6), m.damping
+    (5.0, 0.05)
     """
 
     reference: Mode
@@ -442,17 +672,35 @@ def match_modes(
     mode. ``max_distance=None`` pairs as many modes as possible; reference modes beyond
     ``len(modified)`` get ``None``.
 
-    Modified modes with a non-finite frequency or damping (the poles at ``z = 0`` of a delay
-    mapped by ``s = log(z) / dt``) are ignored. Returns one :class:`ModeMatch` per reference
-    mode, in the reference order; it unpacks as ``(reference_mode, matched_mode_or_None)``.
+    Parameters
+    ----------
+    reference
+        The modes to pair (e.g. open loop); :class:`Mode` or :class:`labrig.ident.Mode`.
+    modified
+        The candidates (e.g. closed loop). Modes with a non-finite frequency or damping (the
+        poles at ``z = 0`` of a delay mapped by ``s = log(z) / dt``) are ignored.
+    max_distance
+        The largest relative pole distance of a pair, or ``None`` to pair as many as possible.
 
-    Example:
-        >>> ref = [Mode(10.0, 0.01), Mode(30.0, 0.01)]
-        >>> new = [Mode(10.4, 0.05), Mode(29.0, 0.9), Mode(31.0, 0.06)]  # 29 Hz: a damped pair
-        >>> [(m.frequency_hz, m.damping) for m in match_modes(ref, new)]
-        [(10.4, 0.05), (31.0, 0.06)]
-        >>> match_modes([Mode(30.0, 0.01)], [Mode(29.0, 0.9)])[0].matched is None
-        True
+    Returns
+    -------
+    list of ModeMatch
+        One per reference mode, in the reference order; each unpacks as
+        ``(reference_mode, matched_mode_or_None)``.
+
+    Raises
+    ------
+    ValueError
+        A bad ``max_distance``, or reference modes without a finite positive frequency.
+
+    Examples
+    --------
+    >>> ref = [Mode(10.0, 0.01), Mode(30.0, 0.01)]
+    >>> new = [Mode(10.4, 0.05), Mode(29.0, 0.9), Mode(31.0, 0.06)]  # 29 Hz: a damped pair
+    >>> [(m.frequency_hz, m.damping) for m in match_modes(ref, new)]
+    [(10.4, 0.05), (31.0, 0.06)]
+    >>> match_modes([Mode(30.0, 0.01)], [Mode(29.0, 0.9)])[0].matched is None
+    True
     """
     from scipy.optimize import linear_sum_assignment
 
@@ -489,17 +737,36 @@ def closed_loop(
     input labels) and drives some of its inputs (its output labels), with positive feedback as
     ``hinfstruct`` returns laws (``K`` holds the minus sign of ``u = -k(s) y``).
 
-    The result keeps every plant input as an exogenous input added to the controller's command
-    (a disturbance or an open-loop excitation on a patch) and has the plant's outputs followed by
-    the commands ``u_<actuator>`` (volts at the patches). Plant and controller must share ``dt``.
+    Parameters
+    ----------
+    plant
+        The plant, with named inputs and outputs.
+    controller
+        K, reading plant outputs (its input labels) and driving plant inputs (its output
+        labels); the same ``dt`` as the plant.
 
-    Example:
-        >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["act1"],
-        ...                outputs=["sensor"])
-        >>> K = control.ss([], [], [], [[-2.0]], inputs=["sensor"], outputs=["act1"])
-        >>> T = closed_loop(G, K)
-        >>> T.output_labels, float(T.A[0, 0])
-        (['sensor', 'u_act1'], -3.0)
+    Returns
+    -------
+    control.StateSpace
+        Every plant input kept as an exogenous input added to the controller's command (a
+        disturbance or an open-loop excitation on a patch); outputs: the plant's, then the
+        commands ``u_<actuator>`` (volts at the patches).
+
+    Raises
+    ------
+    TypeError
+        Plant or controller is not a ``control.StateSpace``.
+    ValueError
+        Different sample times, unknown signal names, or a loop that is not well posed.
+
+    Examples
+    --------
+    >>> G = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]], inputs=["act1"],
+    ...                outputs=["sensor"])
+    >>> K = control.ss([], [], [], [[-2.0]], inputs=["sensor"], outputs=["act1"])
+    >>> T = closed_loop(G, K)
+    >>> T.output_labels, float(T.A[0, 0])
+    (['sensor', 'u_act1'], -3.0)
     """
     if not isinstance(plant, control.StateSpace) or not isinstance(controller,
                                                                   control.StateSpace):

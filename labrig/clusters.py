@@ -34,11 +34,12 @@ method: k-means clustering without Voronoi"), from k-means++ seeds (Arthur & Vas
 which makes the scores non-decreasing in ``k``. :func:`exhaustive_best` enumerates every partition
 for small instances (the tests compare both).
 
-Example:
-    >>> import numpy as np
-    >>> x = np.array([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0], [0.1, 0.9]])
-    >>> best_grouping(x, 2, starts=4, seed=0).clusters
-    [(1, 2), (3, 4)]
+Examples
+--------
+>>> import numpy as np
+>>> x = np.array([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0], [0.1, 0.9]])
+>>> best_grouping(x, 2, starts=4, seed=0).clusters
+[(1, 2), (3, 4)]
 """
 
 from __future__ import annotations
@@ -67,12 +68,29 @@ LAB_CONCEPTS: dict[str, Grouping] = {
 
 
 def check_grouping(clusters: Iterable[Iterable[int]], n_patches: int) -> Grouping:
-    """The clusters as sorted tuples of 1-based patch numbers, checked: non-empty, disjoint, each
-    number in ``1..n_patches`` (patches in no cluster are not driven).
+    """The clusters as sorted tuples of 1-based patch numbers, checked.
 
-    Example:
-        >>> check_grouping([[2, 1], [3]], 4)
-        [(1, 2), (3,)]
+    Parameters
+    ----------
+    clusters
+        Clusters of 1-based patch numbers (patches in no cluster are not driven).
+    n_patches
+        Number of patches.
+
+    Returns
+    -------
+    Grouping
+        Each cluster as a sorted tuple.
+
+    Raises
+    ------
+    ValueError
+        An empty cluster, a patch outside ``1..n_patches``, a patch in two clusters, or no cluster.
+
+    Examples
+    --------
+    >>> check_grouping([[2, 1], [3]], 4)
+    [(1, 2), (3,)]
     """
     if n_patches < 1:
         raise ValueError(f"n_patches must be positive, got {n_patches}")
@@ -95,12 +113,30 @@ def check_grouping(clusters: Iterable[Iterable[int]], n_patches: int) -> Groupin
 
 
 def incidence(clusters: Iterable[Iterable[int]], n_patches: int) -> np.ndarray:
-    """The equal-effort input map ``S_G`` (n_patches, units): ``1 / sqrt(n_c)`` where patch j
-    (1-based) belongs to unit c, 0 elsewhere; its columns are orthonormal.
+    """The equal-effort input map ``S_G`` of a grouping.
 
-    Example:
-        >>> incidence([[1, 2], [3]], 3).round(4).tolist()
-        [[0.7071, 0.0], [0.7071, 0.0], [0.0, 1.0]]
+    Parameters
+    ----------
+    clusters
+        Clusters of 1-based patch numbers.
+    n_patches
+        Number of patches.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_patches, units): ``1 / sqrt(n_c)`` where patch j (1-based) belongs to unit c, 0
+        elsewhere; its columns are orthonormal.
+
+    Raises
+    ------
+    ValueError
+        A grouping :func:`check_grouping` refuses.
+
+    Examples
+    --------
+    >>> incidence([[1, 2], [3]], 3).round(4).tolist()
+    [[0.7071, 0.0], [0.7071, 0.0], [0.0, 1.0]]
     """
     groups = check_grouping(clusters, n_patches)
     S = np.zeros((n_patches, len(groups)))
@@ -110,9 +146,23 @@ def incidence(clusters: Iterable[Iterable[int]], n_patches: int) -> np.ndarray:
 
 
 def labels_to_clusters(labels: Sequence[int]) -> Grouping:
-    """Unit labels per patch (0-based patch index -> unit) to clusters of 1-based patch numbers,
-    ordered by their smallest patch. Example: ``labels_to_clusters([1, 0, 1])`` is
-    ``[(1, 3), (2,)]``."""
+    """Unit labels per patch to clusters of 1-based patch numbers.
+
+    Parameters
+    ----------
+    labels
+        The unit of each patch (0-based patch index -> unit).
+
+    Returns
+    -------
+    Grouping
+        Clusters ordered by their smallest patch.
+
+    Examples
+    --------
+    >>> labels_to_clusters([1, 0, 1])
+    [(1, 3), (2,)]
+    """
     lab = np.asarray(labels, dtype=int)
     clusters = [tuple(int(j) + 1 for j in np.flatnonzero(lab == u)) for u in np.unique(lab)]
     return sorted(clusters)
@@ -122,18 +172,30 @@ def labels_to_clusters(labels: Sequence[int]) -> Grouping:
 class ClusterControllability:
     """Per-mode controllability of a grouping against the full set of independent patches.
 
-    Attributes:
-        frequencies_hz (m,): the modes considered.
-        gramian (m,), gramian_full (m,): modal controllability ``c_r`` of the grouping and of the
-            full set (mean of the mode's 2 x 2 diagonal block of Wc; units of the model's states).
-        hsv (m,), hsv_full (m,): modal Hankel singular values ``sqrt(c_r o_r)`` (V/V).
-        ratio (m,): ``c_r / c_r(full)`` in [0, 1]; ``hsv / hsv_full`` is its square root.
-        score: mean of ``ratio`` over the modes.
-        n_units: number of units (clusters).
-        ratio_same_voltage (m,): for comparison, the ratio without the equal-effort scaling
-            (every patch of a unit at the unit's full voltage, ``S_G`` of ones): it can exceed 1
-            when a unit's patches strain a mode with the same sign, because such a unit then
-            spends ``n_c`` times the effort of one patch.
+    Attributes
+    ----------
+    frequencies_hz : numpy.ndarray
+        (m,): the modes considered, Hz.
+    gramian, gramian_full : numpy.ndarray
+        (m,): modal controllability ``c_r`` of the grouping and of the full set (mean of the
+        mode's 2 x 2 diagonal block of Wc; units of the model's states).
+    hsv, hsv_full : numpy.ndarray
+        (m,): modal Hankel singular values ``sqrt(c_r o_r)`` (V/V).
+    ratio : numpy.ndarray
+        (m,): ``c_r / c_r(full)`` in [0, 1]; ``hsv / hsv_full`` is its square root.
+    score : float
+        Mean of ``ratio`` over the modes.
+    n_units : int
+        Number of units (clusters).
+    ratio_same_voltage : numpy.ndarray
+        (m,): for comparison, the ratio without the equal-effort scaling (every patch of a unit
+        at the unit's full voltage, ``S_G`` of ones): it can exceed 1 when a unit's patches
+        strain a mode with the same sign, because such a unit then spends ``n_c`` times the
+        effort of one patch.
+
+    Examples
+    --------
+    See :func:`cluster_controllability`.
     """
 
     frequencies_hz: np.ndarray
@@ -158,17 +220,40 @@ def _modal_part(sys: control.StateSpace, n_modes: int) -> int:
 
 def cluster_controllability(sys: control.StateSpace, clusters: Iterable[Iterable[int]],
                             n_modes: int, n_patches: int = 25) -> ClusterControllability:
-    """The exact modal controllability of a grouping (gramians by Lyapunov equations) for the
-    first ``n_modes`` modes of a modal-form model ``sys`` (2 x 2 blocks per mode, as
-    ``labrig.models`` builds them), whose first ``n_patches`` inputs are the patches 1..n
-    (further inputs, such as forces, are ignored) and whose outputs are all the sensors.
+    """The exact modal controllability of a grouping (gramians by Lyapunov equations).
 
-    Example:
-        >>> from labrig.models import plate
-        >>> sys = plate(n_x=8, n_y=8).state_space(4)
-        >>> full = [(j,) for j in range(1, 26)]
-        >>> round(cluster_controllability(sys, full, 4).score, 9)
-        1.0
+    Parameters
+    ----------
+    sys
+        A modal-form model (2 x 2 blocks per mode, as ``labrig.models`` builds them) whose first
+        ``n_patches`` inputs are the patches 1..n (further inputs, such as forces, are ignored)
+        and whose outputs are all the sensors.
+    clusters
+        The grouping: clusters of 1-based patch numbers.
+    n_modes
+        The first modes considered.
+    n_patches
+        Number of patch inputs.
+
+    Returns
+    -------
+    ClusterControllability
+        Per mode, the grouping's controllability against the full set's, and the mean ratio.
+
+    Raises
+    ------
+    TypeError
+        ``sys`` is not a ``control.StateSpace``.
+    ValueError
+        A bad mode or patch count, or a grouping :func:`check_grouping` refuses.
+
+    Examples
+    --------
+    >>> from labrig.models import plate
+    >>> sys = plate(n_x=8, n_y=8).state_space(4)
+    >>> full = [(j,) for j in range(1, 26)]
+    >>> round(cluster_controllability(sys, full, 4).score, 9)
+    1.0
     """
     _modal_part(sys, n_modes)
     if not 1 <= n_patches <= sys.ninputs:
@@ -207,15 +292,36 @@ def _column_gramian_diagonal(sys: control.StateSpace, b: np.ndarray) -> np.ndarr
 
 
 def patch_vectors(sys: control.StateSpace, n_modes: int, n_patches: int = 25) -> np.ndarray:
-    """The patch vectors ``x_j`` (n_patches, 2 n_modes) of the search: for each of the first
-    ``n_modes`` modes, patch j's column of the mode's 2 x 2-block input matrix divided by the
-    block's Frobenius norm (so each mode has weight 1).
+    """The patch vectors ``x_j`` of the search.
 
-    Example:
-        >>> from labrig.models import plate
-        >>> x = patch_vectors(plate(n_x=8, n_y=8).state_space(4), 4)
-        >>> x.shape, round(float((x ** 2).sum()), 6)
-        ((25, 8), 4.0)
+    For each of the first ``n_modes`` modes, patch j's column of the mode's 2 x 2-block input
+    matrix divided by the block's Frobenius norm (so each mode has weight 1).
+
+    Parameters
+    ----------
+    sys
+        A modal-form model, as for :func:`cluster_controllability`.
+    n_modes
+        The first modes considered.
+    n_patches
+        Number of patch inputs.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_patches, 2 n_modes).
+
+    Raises
+    ------
+    ValueError
+        A bad mode or patch count, or a mode without input coupling.
+
+    Examples
+    --------
+    >>> from labrig.models import plate
+    >>> x = patch_vectors(plate(n_x=8, n_y=8).state_space(4), 4)
+    >>> x.shape, round(float((x ** 2).sum()), 6)
+    ((25, 8), 4.0)
     """
     _modal_part(sys, n_modes)
     if not 1 <= n_patches <= sys.ninputs:
@@ -229,13 +335,30 @@ def patch_vectors(sys: control.StateSpace, n_modes: int, n_patches: int = 25) ->
 
 
 def grouping_score(x: np.ndarray, labels: Sequence[int]) -> float:
-    """The approximate score of a partition, ``(1/m) sum_c ||sum_{j in c} x_j||^2 / n_c`` with
-    ``m = x.shape[1] / 2`` modes; ``labels`` (n_patches,) gives each patch's unit.
+    """The approximate score of a partition, ``(1/m) sum_c ||sum_{j in c} x_j||^2 / n_c``.
 
-    Example:
-        >>> x = np.eye(2) / np.sqrt(2)                # one mode, two patches
-        >>> round(grouping_score(x, [0, 1]), 6), round(grouping_score(x, [0, 0]), 6)
-        (1.0, 0.5)
+    Parameters
+    ----------
+    x
+        Patch vectors (n_patches, 2 m) of ``m`` modes (:func:`patch_vectors`).
+    labels
+        (n_patches,): each patch's unit.
+
+    Returns
+    -------
+    float
+        The score, 1 for independent patches.
+
+    Raises
+    ------
+    ValueError
+        ``labels`` of the wrong shape.
+
+    Examples
+    --------
+    >>> x = np.eye(2) / np.sqrt(2)                # one mode, two patches
+    >>> round(grouping_score(x, [0, 1]), 6), round(grouping_score(x, [0, 0]), 6)
+    (1.0, 0.5)
     """
     x = _check_x(x)
     lab = np.asarray(labels, dtype=int)
@@ -257,8 +380,19 @@ def _check_x(x: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SearchResult:
-    """The best grouping found into ``k`` units: ``labels`` (n_patches,) unit per patch,
-    ``clusters`` (1-based patch numbers), ``score`` (approximate, see :func:`grouping_score`)."""
+    """The best grouping found into ``k`` units.
+
+    Attributes
+    ----------
+    k : int
+        Number of units.
+    labels : numpy.ndarray
+        (n_patches,): the unit of each patch, units numbered in the order of their first patch.
+    clusters : Grouping
+        The same as clusters of 1-based patch numbers.
+    score : float
+        Approximate score (:func:`grouping_score`).
+    """
 
     k: int
     labels: np.ndarray
@@ -316,13 +450,36 @@ def _kmeanspp(x: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
 
 def best_grouping(x: np.ndarray, k: int, *, starts: int = 50, seed: int = 0,
                   initial: Iterable[Sequence[int]] = ()) -> SearchResult:
-    """The best partition of the patches (rows of ``x``) into exactly ``k`` units found by
-    Hartigan's moves from ``starts`` k-means++ seeds and any ``initial`` label vectors.
+    """The best partition of the patches into exactly ``k`` units found by Hartigan's moves.
 
-    Example:
-        >>> x = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-        >>> best_grouping(x, 2, starts=3).clusters
-        [(1, 2), (3,)]
+    Parameters
+    ----------
+    x
+        Patch vectors (n_patches, features), the rows to group.
+    k
+        Number of units.
+    starts
+        Number of k-means++ seeds.
+    seed
+        Seed of the k-means++ draws.
+    initial
+        Further starting label vectors (each using every unit ``0..k-1``).
+
+    Returns
+    -------
+    SearchResult
+        The best grouping of all starts.
+
+    Raises
+    ------
+    ValueError
+        ``k`` out of range, negative ``starts``, bad initial labels, or no start at all.
+
+    Examples
+    --------
+    >>> x = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    >>> best_grouping(x, 2, starts=3).clusters
+    [(1, 2), (3,)]
     """
     x = _check_x(x)
     n = x.shape[0]
@@ -377,14 +534,31 @@ def _splits(labels: np.ndarray, x: np.ndarray, k: int) -> np.ndarray:
 
 def search_groupings(x: np.ndarray, k_values: Iterable[int], *, starts: int = 50,
                      seed: int = 0) -> dict[int, SearchResult]:
-    """:func:`best_grouping` for each ``k`` (ascending); each ``k`` also starts from the best
-    split of the ``k - 1`` result, so the scores never decrease with ``k``.
+    """:func:`best_grouping` for each ``k`` (ascending).
 
-    Example:
-        >>> x = np.random.default_rng(1).standard_normal((8, 4))
-        >>> res = search_groupings(x, [2, 3, 4], starts=5)
-        >>> all(res[k].score <= res[k + 1].score for k in (2, 3))
-        True
+    Each ``k`` also starts from the best split of the ``k - 1`` result, so the scores never
+    decrease with ``k``.
+
+    Parameters
+    ----------
+    x
+        Patch vectors (n_patches, features).
+    k_values
+        The numbers of units.
+    starts, seed
+        As for :func:`best_grouping`.
+
+    Returns
+    -------
+    dict of int to SearchResult
+        The best grouping per ``k``.
+
+    Examples
+    --------
+    >>> x = np.random.default_rng(1).standard_normal((8, 4))
+    >>> res = search_groupings(x, [2, 3, 4], starts=5)
+    >>> all(res[k].score <= res[k + 1].score for k in (2, 3))
+    True
     """
     x = _check_x(x)
     ks = sorted({int(k) for k in k_values})
@@ -401,12 +575,30 @@ def search_groupings(x: np.ndarray, k_values: Iterable[int], *, starts: int = 50
 
 
 def set_partitions(n: int, k: int) -> Iterator[np.ndarray]:
-    """Every partition of ``n`` items into exactly ``k`` non-empty blocks, as label vectors in
-    restricted-growth form (Knuth 2011, TAOCP vol. 4A, sec. 7.2.1.5); there are S(n, k) of them.
+    """Every partition of ``n`` items into exactly ``k`` non-empty blocks.
 
-    Example:
-        >>> sum(1 for _ in set_partitions(4, 2))      # Stirling number S(4, 2)
-        7
+    Restricted-growth label vectors (Knuth 2011, TAOCP vol. 4A, sec. 7.2.1.5); there are S(n, k)
+    of them (Stirling numbers of the second kind).
+
+    Parameters
+    ----------
+    n, k
+        Items and blocks, ``1 <= k <= n``.
+
+    Yields
+    ------
+    numpy.ndarray
+        (n,) labels, block 0 first.
+
+    Raises
+    ------
+    ValueError
+        ``k`` out of range.
+
+    Examples
+    --------
+    >>> sum(1 for _ in set_partitions(4, 2))      # Stirling number S(4, 2)
+    7
     """
     if not 1 <= k <= n:
         raise ValueError(f"need 1 <= k <= n, got n={n}, k={k}")
@@ -424,13 +616,30 @@ def set_partitions(n: int, k: int) -> Iterator[np.ndarray]:
 
 
 def exhaustive_best(x: np.ndarray, k: int) -> SearchResult:
-    """The exact best partition into ``k`` units by enumerating all of them (small ``n`` only:
-    S(n, k) partitions).
+    """The exact best partition into ``k`` units, by enumerating all S(n, k) of them.
 
-    Example:
-        >>> x = np.array([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0]])
-        >>> exhaustive_best(x, 2).clusters
-        [(1, 2), (3,)]
+    Parameters
+    ----------
+    x
+        Patch vectors (n_patches, features), at most 12 patches.
+    k
+        Number of units.
+
+    Returns
+    -------
+    SearchResult
+        The best grouping.
+
+    Raises
+    ------
+    ValueError
+        More than 12 patches.
+
+    Examples
+    --------
+    >>> x = np.array([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0]])
+    >>> exhaustive_best(x, 2).clusters
+    [(1, 2), (3,)]
     """
     x = _check_x(x)
     if x.shape[0] > 12:
@@ -445,11 +654,26 @@ def exhaustive_best(x: np.ndarray, k: int) -> SearchResult:
 
 def groups_by_name(clusters: Iterable[Iterable[int]], n_patches: int = 25,
                    prefix: str = "act") -> Mapping[str, list[str]]:
-    """Clusters as ``{"unit1": ["act01", "act02"], ...}`` (for ``labrig.models.group_inputs``).
+    """Clusters as named groups of actuator names (for ``labrig.models.group_inputs``).
 
-    Example:
-        >>> dict(groups_by_name([[1, 2], [13]]))
-        {'unit1': ['act01', 'act02'], 'unit2': ['act13']}
+    Parameters
+    ----------
+    clusters
+        Clusters of 1-based patch numbers.
+    n_patches
+        Number of patches.
+    prefix
+        The actuators' name prefix.
+
+    Returns
+    -------
+    Mapping of str to list of str
+        ``{"unit1": ["act01", "act02"], ...}``.
+
+    Examples
+    --------
+    >>> dict(groups_by_name([[1, 2], [13]]))
+    {'unit1': ['act01', 'act02'], 'unit2': ['act13']}
     """
     return {f"unit{c + 1}": [f"{prefix}{j:02d}" for j in members]
             for c, members in enumerate(check_grouping(clusters, n_patches))}

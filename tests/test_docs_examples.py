@@ -28,7 +28,8 @@ NOT_RUN = "# not run:"
 #: Modules with numpydoc docstrings whose examples are doctests.
 DOCTEST_MODULES = ["labrig", "labrig.cli", "labrig.workspace", "labrig.progress",
                    "labrig.modelfile", "labrig.errors", "labrig.commands.init",
-                   "labrig.commands.run", "labrig.commands.runs", "labrig.commands.rigs"]
+                   "labrig.commands.run", "labrig.commands.runs", "labrig.commands.rigs",
+                   "labrig.clusters"]
 
 
 def blocks(page: Path) -> list[tuple[int, str]]:
