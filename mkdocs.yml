@@ -73,7 +73,7 @@ nav:
           - Models: api/models.md
           - Identification: api/ident.md
           - Synthesis: api/synthesis.md
-          - Analysis and clusters: api/analysis.md
+          - Analysis, sampled loops, modal testing and clusters: api/analysis.md
           - Drivers: api/drivers.md
   - Results: results.md
   - Changelog: changelog.md
