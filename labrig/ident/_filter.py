@@ -15,10 +15,11 @@ from scipy import linalg, signal
 class ModalFilter:
     """State equation ``x(k+1) = F x(k) + f(k)`` observed through ``C`` (ny x nx).
 
-    Example:
-        >>> mf = ModalFilter(np.array([[0.5]]), np.array([[1.0]]))
-        >>> mf.states(np.ones((3, 1)), np.zeros(1))[:, 0].tolist()
-        [0.0, 1.0, 1.5]
+    Examples
+    --------
+    >>> mf = ModalFilter(np.array([[0.5]]), np.array([[1.0]]))
+    >>> mf.states(np.ones((3, 1)), np.zeros(1))[:, 0].tolist()
+    [0.0, 1.0, 1.5]
     """
 
     def __init__(self, F: np.ndarray, C: np.ndarray,
@@ -147,10 +148,11 @@ class ModalFilter:
 def simulate(A, B, C, D, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
     """(N, ny) output of ``x+ = A x + B u, y = C x + D u`` for (N, nu) inputs ``u``.
 
-    Example:
-        >>> simulate(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1)),
-        ...          np.ones((3, 1)))[:, 0].tolist()
-        [0.0, 1.0, 1.5]
+    Examples
+    --------
+    >>> simulate(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1)),
+    ...          np.ones((3, 1)))[:, 0].tolist()
+    [0.0, 1.0, 1.5]
     """
     A = np.atleast_2d(A)
     x0 = np.zeros(A.shape[0]) if x0 is None else np.asarray(x0, dtype=float)

@@ -42,17 +42,24 @@ def _names(names: Sequence[str] | None, n: int, prefix: str, argument: str) -> t
 class IdData:
     """Sampled input/output record of a system, one row per sample.
 
-    Args:
-        u: (n_samples, n_inputs) inputs, e.g. volts at the actuator patches.
-        y: (n_samples, n_outputs) outputs, e.g. volts at the sensor patches.
-        dt: sample time in seconds.
-        input_names, output_names: channel names (default ``u1..``, ``y1..``).
-        units: mapping channel name -> unit (default ``"V"`` for every channel).
+    Parameters
+    ----------
+    u
+        (n_samples, n_inputs) inputs, e.g. volts at the actuator patches.
+    y
+        (n_samples, n_outputs) outputs, e.g. volts at the sensor patches.
+    dt
+        sample time in seconds.
+    input_names, output_names
+        channel names (default ``u1..``, ``y1..``).
+    units
+        mapping channel name -> unit (default ``"V"`` for every channel).
 
-    Example:
-        >>> d = IdData(np.zeros((100, 2)), np.zeros(100), 1e-3, ["act1", "act2"], ["sensor"])
-        >>> d.n_samples, d.n_inputs, d.n_outputs, d.sample_rate_hz
-        (100, 2, 1, 1000.0)
+    Examples
+    --------
+    >>> d = IdData(np.zeros((100, 2)), np.zeros(100), 1e-3, ["act1", "act2"], ["sensor"])
+    >>> d.n_samples, d.n_inputs, d.n_outputs, d.sample_rate_hz
+    (100, 2, 1, 1000.0)
     """
 
     u: np.ndarray
@@ -139,10 +146,11 @@ class IdData:
     def segment(self, start_s: float, stop_s: float | None = None) -> IdData:
         """Samples with ``start_s <= t < stop_s`` (seconds from the first sample).
 
-        Example:
-            >>> d = IdData(np.arange(10.0), np.arange(10.0), 0.1)
-            >>> d.segment(0.5).n_samples
-            5
+        Examples
+        --------
+        >>> d = IdData(np.arange(10.0), np.arange(10.0), 0.1)
+        >>> d.segment(0.5).n_samples
+        5
         """
         i0 = int(np.ceil(start_s / self.dt - 1e-9))
         i1 = self.n_samples if stop_s is None else int(np.ceil(stop_s / self.dt - 1e-9))
@@ -154,10 +162,11 @@ class IdData:
     def detrend(self, kind: str = "constant") -> IdData:
         """Remove the mean (``"constant"``) or a least-squares line (``"linear"``) of every channel.
 
-        Example:
-            >>> d = IdData(np.ones(4) * 2.0, np.arange(4.0), 1.0).detrend("linear")
-            >>> bool(np.allclose(d.u, 0) and np.allclose(d.y, 0))
-            True
+        Examples
+        --------
+        >>> d = IdData(np.ones(4) * 2.0, np.arange(4.0), 1.0).detrend("linear")
+        >>> bool(np.allclose(d.u, 0) and np.allclose(d.y, 0))
+        True
         """
         if kind not in ("constant", "linear"):
             raise ValueError(f"kind must be 'constant' or 'linear', got {kind!r}")
@@ -172,10 +181,11 @@ class IdData:
         at 0.8 of it), applied forwards and backwards to inputs and outputs alike, so the
         input-output relation in the retained band is unchanged.
 
-        Example:
-            >>> d = IdData(np.random.default_rng(0).normal(size=(1000, 1)), np.zeros(1000), 1e-3)
-            >>> d.decimate(4).dt
-            0.004
+        Examples
+        --------
+        >>> d = IdData(np.random.default_rng(0).normal(size=(1000, 1)), np.zeros(1000), 1e-3)
+        >>> d.decimate(4).dt
+        0.004
         """
         if isinstance(factor, bool) or not isinstance(factor, (int, np.integer)) or factor < 1:
             raise ValueError(f"factor must be an integer >= 1, got {factor!r}")
@@ -202,10 +212,11 @@ class IdData:
         ``F``. Start from the beginning of the record (before dropping transients), so that the
         filter's own transient matches the one the physical filter had.
 
-        Example:
-            >>> d = IdData(np.ones(3), np.ones(3), 1.0).prefilter([1.0, -1.0], [1.0], outputs=False)
-            >>> d.u[:, 0].tolist(), d.y[:, 0].tolist()
-            ([1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+        Examples
+        --------
+        >>> d = IdData(np.ones(3), np.ones(3), 1.0).prefilter([1.0, -1.0], [1.0], outputs=False)
+        >>> d.u[:, 0].tolist(), d.y[:, 0].tolist()
+        ([1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
         """
         b = np.atleast_1d(np.asarray(numerator, dtype=float))
         a = np.atleast_1d(np.asarray(denominator, dtype=float))
@@ -222,10 +233,11 @@ class IdData:
     def split(self, fraction: float = 0.5) -> tuple[IdData, IdData]:
         """(estimation, validation): the first ``fraction`` of the samples and the rest.
 
-        Example:
-            >>> est, val = IdData(np.zeros(10), np.zeros(10), 1.0).split(0.7)
-            >>> est.n_samples, val.n_samples
-            (7, 3)
+        Examples
+        --------
+        >>> est, val = IdData(np.zeros(10), np.zeros(10), 1.0).split(0.7)
+        >>> est.n_samples, val.n_samples
+        (7, 3)
         """
         if not 0 < fraction < 1:
             raise ValueError(f"fraction must be between 0 and 1, got {fraction!r}")
@@ -238,10 +250,11 @@ class IdData:
                outputs: Sequence[str] | None = None) -> IdData:
         """The channels named (default all), in the order given.
 
-        Example:
-            >>> d = IdData(np.zeros((5, 2)), np.zeros(5), 1.0, ["a", "b"], ["y"])
-            >>> d.select(inputs=["b"]).input_names
-            ('b',)
+        Examples
+        --------
+        >>> d = IdData(np.zeros((5, 2)), np.zeros(5), 1.0, ["a", "b"], ["y"])
+        >>> d.select(inputs=["b"]).input_names
+        ('b',)
         """
         ii = self._indices(self.input_names, inputs, "inputs")
         oi = self._indices(self.output_names, outputs, "outputs")
@@ -277,14 +290,19 @@ class IdData:
         the channel names (``channels``), their units (``units``) and ``sample_rate_hz``. Both
         streams must have the same rate; the longer one is cut to the shorter.
 
-        Args:
-            run: the run (as returned by ``labrig.open_run``) or an h5py file/group.
-            input_stream, output_stream: stream names (default ``"actuators"``, ``"sensors"``).
-            input_columns, output_columns: channel names to take (default all).
+        Parameters
+        ----------
+        run
+            the run (as returned by ``labrig.open_run``) or an h5py file/group.
+        input_stream, output_stream
+            stream names (default ``"actuators"``, ``"sensors"``).
+        input_columns, output_columns
+            channel names to take (default all).
 
-        Example:
-            >>> data = IdData.from_run(labrig.open_run("runs/beam-identify.h5"),
-            ...                        input_columns=["act1", "act2"])  # doctest: +SKIP
+        Examples
+        --------
+        >>> data = IdData.from_run(labrig.open_run("runs/beam-identify.h5"),
+        ...                        input_columns=["act1", "act2"])  # doctest: +SKIP
         """
         u, uch, uun, ufs = _read_stream(run, input_stream, "input_stream")
         y, ych, yun, yfs = _read_stream(run, output_stream, "output_stream")

@@ -31,11 +31,12 @@ def modal_table(sys: control.StateSpace) -> list[Mode]:
     One entry per complex-conjugate pair and per real pole; discrete poles at ``z = 0`` (pure
     delays) are left out, and a negative real discrete pole appears at the Nyquist frequency.
 
-    Example:
-        >>> sys = modal_statespace([10.0], [0.01], [[1.0]], [[1.0]])
-        >>> m = modal_table(sys)[0]
-        >>> round(m.frequency_hz, 6), round(m.damping_ratio, 6)
-        (10.0, 0.01)
+    Examples
+    --------
+    >>> sys = modal_statespace([10.0], [0.01], [[1.0]], [[1.0]])
+    >>> m = modal_table(sys)[0]
+    >>> round(m.frequency_hz, 6), round(m.damping_ratio, 6)
+    (10.0, 0.01)
     """
     A = np.asarray(sys.A)
     poles = np.linalg.eigvals(A) if A.size else np.array([])
@@ -69,10 +70,11 @@ def modal_statespace(
     participation of each input), ``output_gains`` (n_outputs, n_modes); each mode's static gain
     from input j to output i is ``c_ir b_rj / w_r^2``.
 
-    Example:
-        >>> sys = modal_statespace([8.0, 50.0], [0.01, 0.01], [[1.0], [1.0]], [[1.0, 1.0]])
-        >>> sys.nstates, sys.ninputs, sys.noutputs
-        (4, 1, 1)
+    Examples
+    --------
+    >>> sys = modal_statespace([8.0, 50.0], [0.01, 0.01], [[1.0], [1.0]], [[1.0, 1.0]])
+    >>> sys.nstates, sys.ninputs, sys.noutputs
+    (4, 1, 1)
     """
     f = np.atleast_1d(np.asarray(frequencies_hz, dtype=float))
     z = np.broadcast_to(np.asarray(damping_ratios, dtype=float), f.shape)
@@ -111,10 +113,11 @@ def d2c(sys: control.StateSpace) -> control.StateSpace:
     logarithm (Higham, 2008, "Functions of Matrices", ch. 11). Fails with ``ValueError`` for poles
     on the negative real axis, which have no real continuous counterpart.
 
-    Example:
-        >>> c = control.ss([[-1.0]], [[1.0]], [[1.0]], 0)
-        >>> float(d2c(control.c2d(c, 0.1)).A[0, 0])  # doctest: +ELLIPSIS
-        -1.0...
+    Examples
+    --------
+    >>> c = control.ss([[-1.0]], [[1.0]], [[1.0]], 0)
+    >>> float(d2c(control.c2d(c, 0.1)).A[0, 0])  # doctest: +ELLIPSIS
+    -1.0...
     """
     if not sys.isdtime(strict=True):
         raise ValueError("d2c needs a discrete model (dt > 0)")

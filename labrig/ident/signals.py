@@ -42,18 +42,26 @@ _PRBS_TAPS: dict[int, tuple[int, ...]] = {
 class Excitation:
     """A periodic excitation, ready to be written to analog outputs.
 
-    Attributes:
-        values: (n_samples, n_channels) array of volts, ``n_periods`` whole periods.
-        sample_rate_hz: sample rate the signal was designed for.
-        period_samples: samples in one period.
-        n_periods: number of periods in ``values``.
-        kind: ``"prbs"``, ``"multisine"`` or ``"chirp"``.
-        excited_hz: frequencies of the excited spectral lines (multisine), else an empty array.
+    Attributes
+    ----------
+    values
+        (n_samples, n_channels) array of volts, ``n_periods`` whole periods.
+    sample_rate_hz
+        sample rate the signal was designed for.
+    period_samples
+        samples in one period.
+    n_periods
+        number of periods in ``values``.
+    kind
+        ``"prbs"``, ``"multisine"`` or ``"chirp"``.
+    excited_hz
+        frequencies of the excited spectral lines (multisine), else an empty array.
 
-    Example:
-        >>> x = prbs(order=7, sample_rate_hz=1000.0, amplitude_v=1.0, seed=1)
-        >>> x.values.shape, x.period_samples
-        ((127, 1), 127)
+    Examples
+    --------
+    >>> x = prbs(order=7, sample_rate_hz=1000.0, amplitude_v=1.0, seed=1)
+    >>> x.values.shape, x.period_samples
+    ((127, 1), 127)
     """
 
     values: np.ndarray
@@ -81,9 +89,10 @@ class Excitation:
 def crest_factor(x: ArrayLike) -> np.ndarray:
     """Crest factor ``max|x - mean| / rms(x - mean)`` per column of an (n,) or (n, k) array.
 
-    Example:
-        >>> float(crest_factor(np.sin(2 * np.pi * np.arange(100) / 100))[0])  # doctest: +ELLIPSIS
-        1.414...
+    Examples
+    --------
+    >>> float(crest_factor(np.sin(2 * np.pi * np.arange(100) / 100))[0])  # doctest: +ELLIPSIS
+    1.414...
     """
     a = np.asarray(x, dtype=float)
     a = a.reshape(a.shape[0], -1)
@@ -98,12 +107,13 @@ def check_limits(values: ArrayLike, limits_v: float | Sequence | None, argument:
     channel, or a sequence of pairs, one per channel (the columns of ``values``). ``None`` checks
     nothing.
 
-    Example:
-        >>> check_limits(np.array([[0.5], [-0.5]]), 1.0, "amplitude_v")
-        >>> check_limits(np.array([[1.5]]), (-1.0, 1.0), "amplitude_v")
-        Traceback (most recent call last):
-        ...
-        ValueError: amplitude_v: channel 0 reaches [1.5, 1.5] V, outside limits_v [-1, 1] V
+    Examples
+    --------
+    >>> check_limits(np.array([[0.5], [-0.5]]), 1.0, "amplitude_v")
+    >>> check_limits(np.array([[1.5]]), (-1.0, 1.0), "amplitude_v")
+    Traceback (most recent call last):
+    ...
+    ValueError: amplitude_v: channel 0 reaches [1.5, 1.5] V, outside limits_v [-1, 1] V
     """
     if limits_v is None:
         return
@@ -188,24 +198,37 @@ def prbs(
     shifted by ``period / n_channels`` bits, which makes them almost uncorrelated (Godfrey, 1993,
     "Perturbation Signals for System Identification").
 
-    Args:
-        order: register length, 2..31.
-        sample_rate_hz: sample rate of the outputs.
-        amplitude_v: half the peak-to-peak swing in volts.
-        clock_divider: samples per bit (>= 1).
-        n_periods: whole periods to return.
-        n_channels: number of output channels (columns).
-        offset_v: constant added to every sample.
-        seed: seed of the initial register state.
-        limits_v: voltage limits to check against (see :func:`check_limits`).
+    Parameters
+    ----------
+    order
+        register length, 2..31.
+    sample_rate_hz
+        sample rate of the outputs.
+    amplitude_v
+        half the peak-to-peak swing in volts.
+    clock_divider
+        samples per bit (>= 1).
+    n_periods
+        whole periods to return.
+    n_channels
+        number of output channels (columns).
+    offset_v
+        constant added to every sample.
+    seed
+        seed of the initial register state.
+    limits_v
+        voltage limits to check against (see :func:`check_limits`).
 
-    Returns:
+    Returns
+    -------
+    Excitation
         An :class:`Excitation` with ``values`` of shape (n_periods * period, n_channels).
 
-    Example:
-        >>> x = prbs(order=10, sample_rate_hz=5000.0, amplitude_v=2.0, clock_divider=3, seed=7)
-        >>> x.period_samples, np.unique(x.values).tolist()
-        (3069, [-2.0, 2.0])
+    Examples
+    --------
+    >>> x = prbs(order=10, sample_rate_hz=5000.0, amplitude_v=2.0, clock_divider=3, seed=7)
+    >>> x.period_samples, np.unique(x.values).tolist()
+    (3069, [-2.0, 2.0])
     """
     if (isinstance(order, bool) or not isinstance(order, (int, np.integer))
             or order not in _PRBS_TAPS):
@@ -236,9 +259,10 @@ def schroeder_phases(n_lines: int) -> np.ndarray:
     Schroeder (1970), "Synthesis of low-peak-factor signals and binary sequences with low
     autocorrelation". Returns an (n_lines,) array in radians.
 
-    Example:
-        >>> schroeder_phases(3).round(3).tolist()
-        [-0.0, -2.094, -6.283]
+    Examples
+    --------
+    >>> schroeder_phases(3).round(3).tolist()
+    [-0.0, -2.094, -6.283]
     """
     k = np.arange(1, _positive_int(n_lines, "n_lines") + 1)
     return -np.pi * k * (k - 1) / n_lines
@@ -311,28 +335,44 @@ def multisine(
     ``amplitude_v``. Each channel has its own random phases, so channels are independent
     realisations.
 
-    Args:
-        period_samples: samples in one period (frequency resolution ``sample_rate_hz / period``).
-        sample_rate_hz: sample rate of the outputs.
-        band_hz: (low, high) frequencies of the excited band in Hz.
-        amplitude_v: peak value (about the offset) in volts.
-        n_periods: whole periods to return.
-        n_channels: number of channels (columns), each an independent phase realisation.
-        offset_v: constant added to every sample.
-        lines: ``"all"`` or ``"odd"``.
-        phases: ``"random"`` or ``"schroeder"``.
-        crest: ``"lp"``, ``"clip"`` or ``"none"``.
-        seed: seed of the random phases.
-        limits_v: voltage limits to check against (see :func:`check_limits`).
+    Parameters
+    ----------
+    period_samples
+        samples in one period (frequency resolution ``sample_rate_hz / period``).
+    sample_rate_hz
+        sample rate of the outputs.
+    band_hz
+        (low, high) frequencies of the excited band in Hz.
+    amplitude_v
+        peak value (about the offset) in volts.
+    n_periods
+        whole periods to return.
+    n_channels
+        number of channels (columns), each an independent phase realisation.
+    offset_v
+        constant added to every sample.
+    lines
+        ``"all"`` or ``"odd"``.
+    phases
+        ``"random"`` or ``"schroeder"``.
+    crest
+        ``"lp"``, ``"clip"`` or ``"none"``.
+    seed
+        seed of the random phases.
+    limits_v
+        voltage limits to check against (see :func:`check_limits`).
 
-    Returns:
+    Returns
+    -------
+    Excitation
         An :class:`Excitation` with ``values`` of shape (n_periods * period_samples, n_channels) and
         ``excited_hz`` the excited line frequencies.
 
-    Example:
-        >>> x = multisine(1000, 1000.0, (10.0, 100.0), amplitude_v=1.0, seed=3)
-        >>> x.excited_hz.size, bool(x.crest_factor()[0] < 1.7)
-        (91, True)
+    Examples
+    --------
+    >>> x = multisine(1000, 1000.0, (10.0, 100.0), amplitude_v=1.0, seed=3)
+    >>> x.excited_hz.size, bool(x.crest_factor()[0] < 1.7)
+    (91, True)
     """
     n = _positive_int(period_samples, "period_samples", minimum=4)
     fs = _positive_float(sample_rate_hz, "sample_rate_hz")
@@ -398,23 +438,35 @@ def chirp(
     cycles at the end of the period; the periodic extension is then continuous in value and
     leakage-free over whole periods. The signal is deterministic (no seed needed).
 
-    Args:
-        period_samples: samples in one sweep.
-        sample_rate_hz: sample rate of the outputs.
-        f0_hz, f1_hz: start and end frequencies in Hz (below Nyquist).
-        amplitude_v: peak value in volts.
-        n_periods: whole sweeps to return.
-        method: ``"linear"`` or ``"logarithmic"`` sweep.
-        offset_v: constant added to every sample.
-        limits_v: voltage limits to check against (see :func:`check_limits`).
+    Parameters
+    ----------
+    period_samples
+        samples in one sweep.
+    sample_rate_hz
+        sample rate of the outputs.
+    f0_hz, f1_hz
+        start and end frequencies in Hz (below Nyquist).
+    amplitude_v
+        peak value in volts.
+    n_periods
+        whole sweeps to return.
+    method
+        ``"linear"`` or ``"logarithmic"`` sweep.
+    offset_v
+        constant added to every sample.
+    limits_v
+        voltage limits to check against (see :func:`check_limits`).
 
-    Returns:
+    Returns
+    -------
+    Excitation
         An :class:`Excitation` with ``values`` of shape (n_periods * period_samples, 1).
 
-    Example:
-        >>> x = chirp(2000, 1000.0, 5.0, 200.0, amplitude_v=0.5)
-        >>> x.values.shape, float(abs(x.values).max()) <= 0.5
-        ((2000, 1), True)
+    Examples
+    --------
+    >>> x = chirp(2000, 1000.0, 5.0, 200.0, amplitude_v=0.5)
+    >>> x.values.shape, float(abs(x.values).max()) <= 0.5
+    ((2000, 1), True)
     """
     n = _positive_int(period_samples, "period_samples", minimum=4)
     fs = _positive_float(sample_rate_hz, "sample_rate_hz")

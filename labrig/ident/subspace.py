@@ -26,14 +26,22 @@ __all__ = ["SubspaceResult", "add_innovations_gain", "choose_order", "n4sid"]
 class SubspaceResult:
     """Result of :func:`n4sid`.
 
-    Attributes:
-        sys: discrete ``control.StateSpace`` (dt = data.dt) with the data's channel names.
-        K: (nx, ny) Kalman gain of the innovations form ``x+ = A x + B u + K e``.
-        x0: (nx,) initial state that best explains the estimation data.
-        singular_values: all singular values of the weighted projection, for the order choice.
-        nx: model order used.
-        horizon: (past, future) block rows of the Hankel matrices.
-        weighting: ``"moesp"``, ``"n4sid"`` or ``"cva"``.
+    Attributes
+    ----------
+    sys
+        discrete ``control.StateSpace`` (dt = data.dt) with the data's channel names.
+    K
+        (nx, ny) Kalman gain of the innovations form ``x+ = A x + B u + K e``.
+    x0
+        (nx,) initial state that best explains the estimation data.
+    singular_values
+        all singular values of the weighted projection, for the order choice.
+    nx
+        model order used.
+    horizon
+        (past, future) block rows of the Hankel matrices.
+    weighting
+        ``"moesp"``, ``"n4sid"`` or ``"cva"``.
     """
 
     sys: control.StateSpace
@@ -59,9 +67,10 @@ def _scales(a: np.ndarray) -> np.ndarray:
 def choose_order(singular_values: np.ndarray, max_order: int) -> int:
     """Order at the largest drop of ``log(s_n / s_(n+1))`` for n = 1..max_order.
 
-    Example:
-        >>> choose_order(np.array([10.0, 9.0, 1e-3, 1e-4]), 3)
-        2
+    Examples
+    --------
+    >>> choose_order(np.array([10.0, 9.0, 1e-3, 1e-4]), 3)
+    2
     """
     s = np.maximum(np.asarray(singular_values, dtype=float), 1e-300)
     top = min(max_order, s.size - 1)
@@ -101,31 +110,46 @@ def n4sid(
     poles back with the principal ``q``-th matrix root, and then fits ``B``, ``D``, ``x0`` and ``K``
     at the full rate. Modes above 0.8 of the decimated Nyquist frequency are lost.
 
-    Args:
-        data: estimation record.
-        nx: model order; ``None`` picks it at the largest gap of the singular values.
-        horizon: block rows (past, future), or one number for both; default
-            ``max(10, 2 * ceil(nx / ny) + 2)``.
-        weighting: ``"moesp"``, ``"n4sid"`` or ``"cva"``.
-        feedthrough: estimate ``D`` (else ``D = 0``).
-        estimate_x0: estimate the initial state (else ``x0 = 0``).
-        decimation: integer factor applied for the estimation of ``A`` and ``C``.
-        max_order: largest order considered when ``nx`` is ``None``.
-        stable: reflect poles outside the unit circle to ``1 / conj(z)`` (same frequency).
-        innovations: estimate ``K`` (else ``K = 0``; see :func:`add_innovations_gain`).
-        fit_samples: fit ``B``, ``D``, ``x0`` on the first ``fit_samples`` samples only (all by
-            default); ``A`` and ``C`` always use all of them.
+    Parameters
+    ----------
+    data
+        estimation record.
+    nx
+        model order; ``None`` picks it at the largest gap of the singular values.
+    horizon
+        block rows (past, future), or one number for both; default
+        ``max(10, 2 * ceil(nx / ny) + 2)``.
+    weighting
+        ``"moesp"``, ``"n4sid"`` or ``"cva"``.
+    feedthrough
+        estimate ``D`` (else ``D = 0``).
+    estimate_x0
+        estimate the initial state (else ``x0 = 0``).
+    decimation
+        integer factor applied for the estimation of ``A`` and ``C``.
+    max_order
+        largest order considered when ``nx`` is ``None``.
+    stable
+        reflect poles outside the unit circle to ``1 / conj(z)`` (same frequency).
+    innovations
+        estimate ``K`` (else ``K = 0``; see :func:`add_innovations_gain`).
+    fit_samples
+        fit ``B``, ``D``, ``x0`` on the first ``fit_samples`` samples only (all by
+        default); ``A`` and ``C`` always use all of them.
 
-    Returns:
+    Returns
+    -------
+    SubspaceResult
         A :class:`SubspaceResult`; ``result.singular_values`` shows the order.
 
-    Example:
-        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
-        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
-        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
-        >>> est = n4sid(data, 2)
-        >>> np.abs(np.linalg.eigvals(est.sys.A)).round(3).tolist()
-        [0.949, 0.949]
+    Examples
+    --------
+    >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+    >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+    >>> est = n4sid(data, 2)
+    >>> np.abs(np.linalg.eigvals(est.sys.A)).round(3).tolist()
+    [0.949, 0.949]
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -170,12 +194,13 @@ def n4sid(
 def add_innovations_gain(result: SubspaceResult, data: IdData) -> SubspaceResult:
     """``result`` with its innovations gain ``K`` estimated on ``data`` for its (A, B, C, D, x0).
 
-    Example:
-        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
-        >>> u = np.random.default_rng(0).normal(size=(2000, 1))
-        >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
-        >>> add_innovations_gain(n4sid(data, 2, innovations=False), data).K.shape
-        (2, 1)
+    Examples
+    --------
+    >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    >>> u = np.random.default_rng(0).normal(size=(2000, 1))
+    >>> data = IdData(u, control.forced_response(sys, U=u.T).outputs, 1.0)
+    >>> add_innovations_gain(n4sid(data, 2, innovations=False), data).K.shape
+    (2, 1)
     """
     su, sy = _scales(data.u), _scales(data.y)
     A = np.asarray(result.sys.A)

@@ -92,11 +92,16 @@ def _run(A, B, C, D, K, data: IdData, x0):
 class CompareResult:
     """Result of :func:`compare`.
 
-    Attributes:
-        fit_percent: (ny,) ``100 (1 - ||y - yhat|| / ||y - mean(y)||)`` per output.
-        y_hat: (n_samples, ny) simulated (or predicted) outputs.
-        x0: (nx,) initial state used.
-        output_names: names of the outputs.
+    Attributes
+    ----------
+    fit_percent
+        (ny,) ``100 (1 - ||y - yhat|| / ||y - mean(y)||)`` per output.
+    y_hat
+        (n_samples, ny) simulated (or predicted) outputs.
+    x0
+        (nx,) initial state used.
+    output_names
+        names of the outputs.
     """
 
     fit_percent: np.ndarray
@@ -114,9 +119,10 @@ def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
 
     A prediction that overflowed (an unstable model) has fit ``-inf``.
 
-    Example:
-        >>> fit_percent(np.array([[0.0], [2.0]]), np.array([[0.5], [1.5]])).round(3).tolist()
-        [50.0]
+    Examples
+    --------
+    >>> fit_percent(np.array([[0.0], [2.0]]), np.array([[0.5], [1.5]])).round(3).tolist()
+    [50.0]
     """
     y = np.asarray(y, dtype=float).reshape(len(y), -1)
     y_hat = np.asarray(y_hat, dtype=float).reshape(len(y_hat), -1)
@@ -131,25 +137,34 @@ def compare(model, data: IdData, *, x0="estimate", prediction: bool = False,
             K: np.ndarray | None = None) -> CompareResult:
     """Fit of ``model`` on ``data``, as MATLAB's ``compare``: the initial state is estimated.
 
-    Args:
-        model: discrete ``control.StateSpace`` (same dt as the data) or a result of
-            :func:`~labrig.ident.pem` / :func:`~labrig.ident.n4sid` (its ``.sys`` and ``.K``).
-            Channels are matched by name when the names agree, else by position.
-        data: validation record.
-        x0: ``"estimate"`` (least squares on this record), ``"zero"``, or an (nx,) array.
-        prediction: one-step-ahead prediction with the innovations gain instead of simulation.
-        K: (nx, ny) innovations gain for ``prediction`` (default: the model's ``.K``).
+    Parameters
+    ----------
+    model
+        discrete ``control.StateSpace`` (same dt as the data) or a result of
+        :func:`~labrig.ident.pem` / :func:`~labrig.ident.n4sid` (its ``.sys`` and ``.K``).
+        Channels are matched by name when the names agree, else by position.
+    data
+        validation record.
+    x0
+        ``"estimate"`` (least squares on this record), ``"zero"``, or an (nx,) array.
+    prediction
+        one-step-ahead prediction with the innovations gain instead of simulation.
+    K
+        (nx, ny) innovations gain for ``prediction`` (default: the model's ``.K``).
 
-    Returns:
+    Returns
+    -------
+    CompareResult
         A :class:`CompareResult`.
 
-    Example:
-        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
-        >>> u = np.random.default_rng(0).normal(size=(500, 1))
-        >>> y = control.forced_response(sys, U=u.T, X0=[1.0, -2.0]).outputs
-        >>> r = compare(sys, IdData(u, y, 1.0))
-        >>> r.x0.round(6).tolist(), r.fit_percent.round(6).tolist()
-        ([1.0, -2.0], [100.0])
+    Examples
+    --------
+    >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    >>> u = np.random.default_rng(0).normal(size=(500, 1))
+    >>> y = control.forced_response(sys, U=u.T, X0=[1.0, -2.0]).outputs
+    >>> r = compare(sys, IdData(u, y, 1.0))
+    >>> r.x0.round(6).tolist(), r.fit_percent.round(6).tolist()
+    ([1.0, -2.0], [100.0])
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -163,11 +178,12 @@ def compare(model, data: IdData, *, x0="estimate", prediction: bool = False,
 def predict(model, data: IdData, *, K: np.ndarray | None = None, x0="estimate") -> np.ndarray:
     """(n_samples, ny) one-step-ahead predictions ``yhat(t | t-1)`` (simulation when K is zero).
 
-    Example:
-        >>> sys = control.ss([[0.5]], [[1.0]], [[1.0]], 0, 1.0)
-        >>> data = IdData([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], 1.0)
-        >>> predict(sys, data, K=np.array([[0.5]]), x0="zero")[:, 0].tolist()
-        [0.0, 1.0, 0.5]
+    Examples
+    --------
+    >>> sys = control.ss([[0.5]], [[1.0]], [[1.0]], 0, 1.0)
+    >>> data = IdData([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], 1.0)
+    >>> predict(sys, data, K=np.array([[0.5]]), x0="zero")[:, 0].tolist()
+    [0.0, 1.0, 0.5]
     """
     A, B, C, D, Km = _model_parts(model, data, K)
     return _run(A, B, C, D, Km, data, x0)[0]
@@ -177,18 +193,28 @@ def predict(model, data: IdData, *, K: np.ndarray | None = None, x0="estimate") 
 class ResidualTest:
     """Result of :func:`residual_test`.
 
-    Attributes:
-        residuals: (n_samples, ny) prediction errors.
-        lags: (max_lag + 1,) lags 0..max_lag of ``autocorrelation``.
-        autocorrelation: (ny, max_lag + 1) normalised autocorrelation of each residual.
-        cross_lags: (2 max_lag + 1,) lags -max_lag..max_lag; lag k pairs e(t) with u(t - k).
-        cross_correlation: (ny, nu, 2 max_lag + 1) normalised cross-correlation with the inputs.
-        band: half-width of the per-lag confidence band, ``z / sqrt(N)``.
-        whiteness_statistic, whiteness_threshold: (ny,) ``N sum_{k=1..M} r_e(k)^2`` and its
-            chi-square(M) quantile.
-        independence_statistic, independence_threshold: (ny, nu) ``N r^T (lambda R_u)^-1 r`` over
-            the 2M + 1 lags and its chi-square(2M + 1) quantile.
-        confidence: level of the tests (e.g. 0.99).
+    Attributes
+    ----------
+    residuals
+        (n_samples, ny) prediction errors.
+    lags
+        (max_lag + 1,) lags 0..max_lag of ``autocorrelation``.
+    autocorrelation
+        (ny, max_lag + 1) normalised autocorrelation of each residual.
+    cross_lags
+        (2 max_lag + 1,) lags -max_lag..max_lag; lag k pairs e(t) with u(t - k).
+    cross_correlation
+        (ny, nu, 2 max_lag + 1) normalised cross-correlation with the inputs.
+    band
+        half-width of the per-lag confidence band, ``z / sqrt(N)``.
+    whiteness_statistic, whiteness_threshold
+        (ny,) ``N sum_{k=1..M} r_e(k)^2`` and its
+        chi-square(M) quantile.
+    independence_statistic, independence_threshold
+        (ny, nu) ``N r^T (lambda R_u)^-1 r`` over
+        the 2M + 1 lags and its chi-square(2M + 1) quantile.
+    confidence
+        level of the tests (e.g. 0.99).
     """
 
     residuals: np.ndarray
@@ -243,24 +269,34 @@ def residual_test(model, data: IdData, *, K: np.ndarray | None = None, max_lag: 
     keep their level whatever the number of lags, and whose cross-correlation test accounts for
     the input's own correlation.
 
-    Args:
-        model: model or estimation result (see :func:`compare`).
-        data: record to test on (normally the validation record).
-        K: innovations gain (default: the model's ``.K``, else none).
-        max_lag: largest lag M, at least 1.
-        confidence: test level, 0 < confidence < 1 (default 0.99).
-        x0: initial state, as in :func:`compare`.
+    Parameters
+    ----------
+    model
+        model or estimation result (see :func:`compare`).
+    data
+        record to test on (normally the validation record).
+    K
+        innovations gain (default: the model's ``.K``, else none).
+    max_lag
+        largest lag M, at least 1.
+    confidence
+        test level, 0 < confidence < 1 (default 0.99).
+    x0
+        initial state, as in :func:`compare`.
 
-    Returns:
+    Returns
+    -------
+    ResidualTest
         A :class:`ResidualTest`; ``.passed`` is the verdict.
 
-    Example:
-        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
-        >>> rng = np.random.default_rng(0)
-        >>> u = rng.normal(size=(2000, 1))
-        >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
-        >>> residual_test(sys, IdData(u, y, 1.0), K=np.zeros((2, 1))).passed
-        True
+    Examples
+    --------
+    >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.normal(size=(2000, 1))
+    >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
+    >>> residual_test(sys, IdData(u, y, 1.0), K=np.zeros((2, 1))).passed
+    True
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
@@ -310,13 +346,18 @@ def residual_test(model, data: IdData, *, K: np.ndarray | None = None, max_lag: 
 class FrequencyCheck:
     """Result of :func:`frequency_check`.
 
-    Attributes:
-        frequencies_hz: (nf,) frequencies of the Welch estimate.
-        model: (ny, nu, nf) complex frequency response of the model.
-        estimate: (ny, nu, nf) complex H1 estimate ``S_yu S_uu^-1`` from the data (NaN where the
-            inputs' cross-spectral matrix is singular: frequencies the inputs do not excite).
-        coherence: (ny, nf) multiple coherence of each output with all inputs (0 where not
-            excited).
+    Attributes
+    ----------
+    frequencies_hz
+        (nf,) frequencies of the Welch estimate.
+    model
+        (ny, nu, nf) complex frequency response of the model.
+    estimate
+        (ny, nu, nf) complex H1 estimate ``S_yu S_uu^-1`` from the data (NaN where the
+        inputs' cross-spectral matrix is singular: frequencies the inputs do not excite).
+    coherence
+        (ny, nf) multiple coherence of each output with all inputs (0 where not
+        excited).
     """
 
     frequencies_hz: np.ndarray
@@ -348,10 +389,11 @@ class FrequencyCheck:
 def frequency_response(sys: control.StateSpace, frequencies_hz: np.ndarray) -> np.ndarray:
     """(ny, nu, nf) complex response of a discrete or continuous ``sys`` at ``frequencies_hz``.
 
-    Example:
-        >>> s = control.ss([[-1.0]], [[1.0]], [[1.0]], 0)
-        >>> complex(frequency_response(s, np.array([0.0]))[0, 0, 0])
-        (1+0j)
+    Examples
+    --------
+    >>> s = control.ss([[-1.0]], [[1.0]], [[1.0]], 0)
+    >>> complex(frequency_response(s, np.array([0.0]))[0, 0, 0])
+    (1+0j)
     """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     w = 2 * np.pi * np.asarray(frequencies_hz, dtype=float)
@@ -367,27 +409,36 @@ def frequency_check(model, data: IdData, *, nperseg: int | None = None,
                     noverlap: int | None = None, window: str = "hann") -> FrequencyCheck:
     """The model's frequency response against the Welch H1 estimate from the same ``data``.
 
-    Args:
-        model: model or estimation result (see :func:`compare`).
-        data: record with enough excitation (all inputs at once for a MIMO estimate).
-        nperseg: Welch segment length (default ``min(N // 8, 4096)``, at least 64); for periodic
-            excitation, a multiple of the period avoids leakage.
-        noverlap: samples shared by consecutive segments (default half a segment); with
-            periodic data, ``nperseg`` = the period, ``noverlap=0`` and ``window="boxcar"``
-            give leakage-free spectra at the excited lines.
-        window: Welch window.
+    Parameters
+    ----------
+    model
+        model or estimation result (see :func:`compare`).
+    data
+        record with enough excitation (all inputs at once for a MIMO estimate).
+    nperseg
+        Welch segment length (default ``min(N // 8, 4096)``, at least 64); for periodic
+        excitation, a multiple of the period avoids leakage.
+    noverlap
+        samples shared by consecutive segments (default half a segment); with
+        periodic data, ``nperseg`` = the period, ``noverlap=0`` and ``window="boxcar"``
+        give leakage-free spectra at the excited lines.
+    window
+        Welch window.
 
-    Returns:
+    Returns
+    -------
+    FrequencyCheck
         A :class:`FrequencyCheck`.
 
-    Example:
-        >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
-        >>> rng = np.random.default_rng(0)
-        >>> u = rng.normal(size=(2000, 1))
-        >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
-        >>> fc = frequency_check(sys, IdData(u, y, 1.0), nperseg=256)
-        >>> fc.estimate.shape, bool(fc.relative_error()[0, 0] < 0.01)
-        ((1, 1, 129), True)
+    Examples
+    --------
+    >>> sys = control.ss([[0.9, 0.3], [-0.3, 0.9]], [[1.0], [0.0]], [[1.0, 0.0]], 0, 1.0)
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.normal(size=(2000, 1))
+    >>> y = control.forced_response(sys, U=u.T).outputs + 0.01 * rng.normal(size=2000)
+    >>> fc = frequency_check(sys, IdData(u, y, 1.0), nperseg=256)
+    >>> fc.estimate.shape, bool(fc.relative_error()[0, 0] < 0.01)
+    ((1, 1, 129), True)
     """
     if not isinstance(data, IdData):
         raise TypeError(f"data must be an IdData, got {type(data).__name__}")
