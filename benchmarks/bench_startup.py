@@ -93,7 +93,7 @@ def startup(repeats: int, cold: bool, env: dict[str, str], runs: Path) -> None:
               f"(target <= {target:g}x)   {load()}")
 
 
-def first_flush(env: dict[str, str], timeout_s: float = 60.0) -> tuple[float, float]:
+def first_flush(env: dict[str, str], timeout_s: float = 180.0) -> tuple[float, float]:
     """(s to the run file's appearance, s to its first flushed sample) for one paced acquisition
     launched now; the acquisition is interrupted once the sample is seen."""
     from labrig.errors import LabrigError
