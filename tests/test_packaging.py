@@ -39,7 +39,9 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _run(argv: list[str], cwd: Path, timeout: float = 240) -> str:
+def _run(argv: list[str], cwd: Path, timeout: float = 900) -> str:
+    """Run ``argv``; it must succeed. The timeout only guards against a hang: at a load
+    average of 28 on two cores one shortened chain took more than 240 s."""
     done = subprocess.run(argv, cwd=cwd, env=_env(), capture_output=True, text=True,
                           timeout=timeout)
     assert done.returncode == 0, f"{argv}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
@@ -76,7 +78,8 @@ def _chain(folder: Path) -> dict[str, dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)  # two shortened chains: about 1 min of CPU, more wall time when busy
+@pytest.mark.timeout(2400)  # a hang guard: two chains are about 1 min of CPU, minutes of wall
+                            # time on a busy machine
 def test_the_wheel_runs_the_main_job_from_an_empty_folder_and_from_a_workspace(
         installed, tmp_path) -> None:
     labrig = str(installed / "labrig")
