@@ -12,11 +12,11 @@ import secrets
 import sys
 
 import numpy as np
-import scipy.signal
 
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment
 from labrig.live import LIVE_MODES
+from labrig.progress import Progress
 from labrig.rig import Acquisition, Rig
 
 EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITUDE:FREQ_HZ, "
@@ -24,12 +24,37 @@ EXCITE_HELP = ("drive an actuator (V at the patch), repeatable: ACT:sine:AMPLITU
 
 
 def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarray]:
-    """Parse one ``--excite`` spec into ``(actuator, samples)`` of length ``n`` (V at the patch).
+    """Parse one ``--excite`` spec into the actuator's name and its samples.
 
-    Example:
-        >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
-        >>> name, round(float(x.max()), 1)
-        ('act2', 20.0)
+    Parameters
+    ----------
+    spec
+        ``ACT:sine:AMPLITUDE:FREQ_HZ``, ``ACT:chirp:AMPLITUDE:F0_HZ:F1_HZ`` (logarithmic),
+        ``ACT:noise:RMS[:SEED]`` or ``ACT:dc:VOLTS`` (V at the patch, Hz).
+    n
+        Number of samples.
+    rate_hz
+        Sample rate, Hz.
+
+    Returns
+    -------
+    tuple of (str, numpy.ndarray)
+        The actuator's name and ``n`` samples, V at the patch.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        The spec is malformed; the message quotes it and says what was expected.
+
+    Examples
+    --------
+    >>> name, x = excitation_signal("act2:sine:20:80", 5000, 5000.0)
+    >>> name, round(float(x.max()), 1)
+    ('act2', 20.0)
+    >>> excitation_signal("act2:square:20", 10, 5000.0)
+    Traceback (most recent call last):
+    ...
+    labrig.errors.LabrigError: --excite 'act2:square:20': kind must be one of sine, chirp, noise, dc
     """
     parts = spec.split(":")
     if len(parts) < 3:
@@ -49,6 +74,8 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
     if kind == "sine":
         return name, values[0] * np.sin(2 * np.pi * values[1] * t)
     if kind == "chirp":
+        import scipy.signal
+
         if not 0 < values[1] < values[2] < rate_hz / 2:
             raise LabrigError(f"--excite {spec!r}: need 0 < F0 < F1 < {rate_hz / 2:g} Hz")
         return name, values[0] * scipy.signal.chirp(t, values[1], t[-1] if n > 1 else 1.0,
@@ -59,30 +86,42 @@ def excitation_signal(spec: str, n: int, rate_hz: float) -> tuple[str, np.ndarra
     return name, np.full(n, values[0])
 
 
-class Progress:
-    """A progress line on stderr: ``acquire beam: 42% (0.84 / 2.00 s)``."""
-
-    def __init__(self, label: str, rate_hz: float, stream=None):
-        self.label, self.rate_hz = label, rate_hz
-        self.stream = stream or sys.stderr
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        percent = 100 * done // total
-        if percent != self._last:
-            self._last = percent
-            print(f"\r{self.label}: {percent:3d}% ({done / self.rate_hz:.2f} / "
-                  f"{total / self.rate_hz:.2f} s)", end="", file=self.stream, flush=True)
-        if done >= total:
-            print(file=self.stream, flush=True)
-
-
 def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
                 paced: bool = False, excite: list[str] | tuple[str, ...] = (),
                 progress: bool = True) -> Acquisition:
-    """The acquisition of ``labrig acquire`` on an opened ``rig`` (``excite``: ``--excite`` specs).
+    """The acquisition of ``labrig acquire`` on an opened rig.
 
-    Example: ``with Rig.open("beam") as rig: acq = acquisition(rig, 2.0, excite=["act2:dc:5"])``.
+    Parameters
+    ----------
+    rig
+        An opened rig.
+    duration_s
+        Length, s.
+    rate_hz
+        Sample rate, Hz (default: the rig's).
+    paced
+        Follow the wall clock.
+    excite
+        ``--excite`` specs (see :func:`excitation_signal`); specs for one actuator add up.
+    progress
+        Report progress on stderr (see :class:`labrig.progress.Progress`).
+
+    Returns
+    -------
+    labrig.rig.Acquisition
+        Every sensor and actuator, in their units.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        A bad duration or spec, or an actuator the rig does not have.
+
+    Examples
+    --------
+    >>> with Rig.open("beam") as rig:
+    ...     acq = acquisition(rig, 0.2, excite=["act2:dc:5"], progress=False)
+    >>> acq.sensors.shape, float(acq.actuator("act2").max())
+    ((1000, 1), 5.0)
     """
     rate = float(rate_hz or rig.sample_rate_hz)
     if not duration_s > 0:
@@ -95,8 +134,9 @@ def acquisition(rig: Rig, duration_s: float, *, rate_hz: float | None = None,
             raise LabrigError(f"--excite {spec!r}: {name!r} is not an actuator of rig "
                               f"{rig.name!r} ({', '.join(rig.actuators)})")
         excitation[name] = excitation.get(name, 0.0) + signal
-    return rig.acquire(n_samples=n, sample_rate_hz=rate, paced=paced, excitation=excitation,
-                       progress=Progress(f"acquire {rig.name}", rate) if progress else None)
+    with Progress(f"acquire {rig.name}:", rate_hz=rate, quiet=not progress) as report:
+        return rig.acquire(n_samples=n, sample_rate_hz=rate, paced=paced, excitation=excitation,
+                           progress=report)
 
 
 def format_summary(rig: Rig, acq: Acquisition) -> str:
@@ -115,10 +155,26 @@ def format_summary(rig: Rig, acq: Acquisition) -> str:
 
 
 def seeded_specs(specs: list[str] | tuple[str, ...]) -> tuple[list[str], dict[str, int]]:
-    """``--excite`` specs with a seed added to every unseeded ``noise`` spec, and the seeds by
-    name (``excite_<ACT>``), so a run file records how to repeat the excitation.
+    """``--excite`` specs with a seed added to every unseeded ``noise`` spec.
 
-    Example: ``seeded_specs(["act2:noise:3"])`` -> ``(["act2:noise:3:<seed>"], {...})``.
+    Parameters
+    ----------
+    specs
+        ``--excite`` specs.
+
+    Returns
+    -------
+    tuple of (list of str, dict)
+        The specs, each ``noise`` spec with its seed, and the seeds by name (``excite_<ACT>``),
+        which the run file records so the excitation can be repeated.
+
+    Examples
+    --------
+    >>> seeded_specs(["act2:noise:3:7", "act1:dc:1"])
+    (['act2:noise:3:7', 'act1:dc:1'], {'excite_act2': 7})
+    >>> specs, seeds = seeded_specs(["act2:noise:3"])
+    >>> specs[0] == f"act2:noise:3:{seeds['excite_act2']}"
+    True
     """
     out, seeds = [], {}
     for spec in specs:
@@ -134,7 +190,22 @@ def seeded_specs(specs: list[str] | tuple[str, ...]) -> tuple[list[str], dict[st
 
 
 def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
-    """Refuse bad ``--excite`` specs before the run starts (so no run file records a typo)."""
+    """Refuse bad ``--excite`` specs before the run starts (so no run file records a typo).
+
+    Parameters
+    ----------
+    rig
+        The opened rig.
+    specs
+        ``--excite`` specs.
+    rate_hz
+        The acquisition's sample rate, Hz.
+
+    Raises
+    ------
+    labrig.errors.LabrigError
+        A spec is malformed or names an actuator the rig does not have.
+    """
     for spec in specs:
         name, _ = excitation_signal(spec, 2, rate_hz)
         if name not in rig.actuators:
@@ -143,6 +214,7 @@ def check_excite(rig: Rig, specs: list[str], rate_hz: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Acquire, record the run and print the summary (``labrig acquire``); returns 0."""
     with Rig.open(args.rig, backend=args.backend) as rig:
         if args.paced and rig.engine != "inprocess":
             rig.worker()  # launch it now: its start overlaps the run file's set-up
@@ -171,6 +243,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``labrig acquire`` to the ``labrig`` parser's sub-commands."""
     parser = subparsers.add_parser(
         "acquire", help="acquire every sensor of a rig for a while",
         description="Acquire every sensor of RIG (a rig name such as 'beam', or a calibration "
@@ -189,7 +262,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backend", default=None,
                         help="override the calibration's DAQ backend (e.g. sim)")
     parser.add_argument("--excite", action="append", metavar="SPEC", help=EXCITE_HELP)
-    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress (by default a live line on a terminal, a line every "
+                             "10 %% or 5 s otherwise)")
     parser.add_argument("--out", default="runs", metavar="DIR",
                         help="folder of runs; the run goes to DIR/<run id>/ (default: %(default)s)")
     parser.add_argument("--live", choices=LIVE_MODES, default="save",
