@@ -16,6 +16,7 @@ The result type :class:`ModalResult` (frequencies in Hz, damping ratios, complex
 the named sensors, participation over the named actuators) is what FEM updating reads.
 """
 
+from labrig.modal.extract import ModalAnalysis, identify_modes, mode_indicator_db
 from labrig.modal.frf import (
     FRF_KIND,
     FrequencyResponse,
@@ -25,6 +26,9 @@ from labrig.modal.frf import (
     orthogonal_multisine,
     read_frf,
 )
+from labrig.modal.lscf import LscfPoles, plscf
+from labrig.modal.lsfd import LsfdFit, lsfd
+from labrig.modal.mac import ModeComparison, compare_modes, mac, mac_figure
 from labrig.modal.result import (
     KIND,
     ModalResult,
@@ -32,18 +36,19 @@ from labrig.modal.result import (
     modal_from_statespace,
     read_modal_result,
 )
+from labrig.modal.stabilisation import (
+    STATUS_LABELS,
+    SelectedPoles,
+    StabilisationDiagram,
+    select_poles,
+    stabilisation,
+)
 
 __all__ = [
-    "FRF_KIND",
-    "KIND",
-    "FrequencyResponse",
-    "ModalResult",
-    "OrthogonalMultisine",
-    "frf_periodic",
-    "frf_random",
-    "modal_from_poles",
-    "modal_from_statespace",
-    "orthogonal_multisine",
-    "read_frf",
-    "read_modal_result",
+    "FRF_KIND", "KIND", "STATUS_LABELS", "FrequencyResponse", "LscfPoles", "LsfdFit",
+    "ModalAnalysis", "ModalResult", "ModeComparison", "OrthogonalMultisine", "SelectedPoles",
+    "StabilisationDiagram", "compare_modes", "frf_periodic", "frf_random", "identify_modes",
+    "lsfd", "mac", "mac_figure", "modal_from_poles", "modal_from_statespace", "mode_indicator_db",
+    "orthogonal_multisine", "plscf", "read_frf", "read_modal_result", "select_poles",
+    "stabilisation",
 ]
