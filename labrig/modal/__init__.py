@@ -29,6 +29,7 @@ from labrig.modal.frf import (
 from labrig.modal.lscf import LscfPoles, plscf
 from labrig.modal.lsfd import LsfdFit, lsfd
 from labrig.modal.mac import ModeComparison, compare_modes, mac, mac_figure
+from labrig.modal.reference import nominal_fem_modes
 from labrig.modal.result import (
     KIND,
     ModalResult,
@@ -49,6 +50,6 @@ __all__ = [
     "ModalAnalysis", "ModalResult", "ModeComparison", "OrthogonalMultisine", "SelectedPoles",
     "StabilisationDiagram", "compare_modes", "frf_periodic", "frf_random", "identify_modes",
     "lsfd", "mac", "mac_figure", "modal_from_poles", "modal_from_statespace", "mode_indicator_db",
-    "orthogonal_multisine", "plscf", "read_frf", "read_modal_result", "select_poles",
-    "stabilisation",
+    "nominal_fem_modes", "orthogonal_multisine", "plscf", "read_frf", "read_modal_result",
+    "select_poles", "stabilisation",
 ]

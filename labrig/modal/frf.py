@@ -216,20 +216,26 @@ class FrequencyResponse:
             self.n_averages, self.sample_rate_hz)
 
     def save(self, run: Any, name: str = "frf", **attrs: Any) -> None:
-        """Store under ``/results/arrays/NAME`` (complex values), ``NAME_frequencies_hz``,
-        ``NAME_variance`` and ``NAME_coherence`` (when present) in a run (an ``Experiment`` or
-        a ``labrig.store.RunWriter``)."""
-        run.save_array(name, self.values, kind=FRF_KIND, method=self.method,
-                       inputs=list(self.inputs), outputs=list(self.outputs),
-                       axes=["output", "input", "frequency"], unit="V/V",
-                       n_averages=self.n_averages, sample_rate_hz=self.sample_rate_hz, **attrs)
-        run.save_array(f"{name}_frequencies_hz", self.frequencies_hz, unit="Hz")
+        """Store in a run (an ``Experiment`` or a ``labrig.store.RunWriter``) under
+        ``/results/arrays``: ``NAME`` (complex values, output x input x frequency),
+        ``NAME_frequencies_hz`` (with the channel names, method and ``kind`` as attributes),
+        ``NAME_variance`` and ``NAME_coherence`` when present.
+
+        Every attribute (names, units, method) sits on the small frequency array: the large
+        arrays are stored without attributes, because HDF5 2.0 in SWMR mode fails to add an
+        attribute to a large (chunked) dataset once the file's streams have grown ("Parent entry
+        isn't pinned or protected").
+        """
+        run.save_array(name, self.values)
+        run.save_array(f"{name}_frequencies_hz", self.frequencies_hz, unit="Hz", kind=FRF_KIND,
+                       method=self.method, inputs=list(self.inputs), outputs=list(self.outputs),
+                       axes=["output", "input", "frequency"], values_unit="V/V",
+                       variance_unit="(V/V)^2", n_averages=self.n_averages,
+                       sample_rate_hz=self.sample_rate_hz, **attrs)
         if self.variance is not None:
-            run.save_array(f"{name}_variance", self.variance, unit="(V/V)^2",
-                           description="variance of each FRF entry from the record's noise")
+            run.save_array(f"{name}_variance", self.variance)
         if self.coherence is not None:
-            run.save_array(f"{name}_coherence", self.coherence, unit="1",
-                           description="multiple coherence of each output")
+            run.save_array(f"{name}_coherence", self.coherence)
 
 
 def read_frf(run: Any, name: str = "frf") -> FrequencyResponse:
@@ -262,9 +268,10 @@ def read_frf(run: Any, name: str = "frf") -> FrequencyResponse:
             return read_frf(opened, name)
     res = run.results
     where = getattr(run, "path", "the run")
-    attrs = res.array_attrs.get(name, {})
+    attrs = res.array_attrs.get(f"{name}_frequencies_hz", {})
     if name not in res.arrays or attrs.get("kind") != FRF_KIND:
-        have = sorted(k for k, v in res.array_attrs.items() if v.get("kind") == FRF_KIND)
+        have = sorted(k[:-len("_frequencies_hz")] for k, v in res.array_attrs.items()
+                      if v.get("kind") == FRF_KIND)
         raise LabrigError(f"{where}: no FRF {name!r} (/results/arrays/{name}); FRFs in this run: "
                           f"{have or 'none'}")
     return FrequencyResponse(
