@@ -63,11 +63,19 @@ def timed(fn):
 
 def sdypy_modes(frf, approx_hz):
     n_o, n_i, n_f = frf.values.shape
+    # sdypy-ema wants lines k * df from 0; it pads the missing low lines itself with
+    # np.arange(0, f[0], df), which for f[0] = 1.6, df = 0.2 gives 9 points, 1.6 twice, and
+    # shifts every line by one bin: pad here on the exact grid instead
+    f = frf.frequencies_hz
+    df = float(f[1] - f[0])
+    k0 = int(round(f[0] / df))
+    freq = np.concatenate([np.arange(k0) * df, f])
+    values = np.concatenate([np.zeros((n_o * n_i, k0), complex),
+                             frf.values.reshape(n_o * n_i, n_f)], axis=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = sdypy_ema.Model(frf=frf.values.reshape(n_o * n_i, n_f), freq=frf.frequencies_hz,
-                                lower=float(frf.frequencies_hz[0]),
-                                upper=float(frf.frequencies_hz[-1]), pol_order_high=40,
+        model = sdypy_ema.Model(frf=values, freq=freq, lower=float(f[0]),
+                                upper=float(f[-1]), pol_order_high=40,
                                 frf_form="receptance")
         model.get_poles(show_progress=False)
         model.select_closest_poles(approx_hz, f_window=1)

@@ -31,6 +31,9 @@ Figures in the run folder: ``stabilisation.png`` (poles over the mode indicator)
 logged to the run's Rerun recording on the plate: the identified shapes over the sensor grid at
 ``/plate/modal/mode_<k>`` and the FEM's on its mesh at ``/plate/fem_modes/mode_<k>``.
 
+The beam works too (2 actuators, 1 sensor: frequencies and damping, shapes of one point):
+``labrig run plate-modal --rig beam --rate 2000 --band 3 600 --period 1 --periods 6``.
+
 Run: ``labrig run plate-modal [--rig plate] [--backend sim] [--out runs] [--quick]``.
 """
 
@@ -187,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                    modes.n_modes + 2))),
                                               labels=("test", "nominal FEM"))))
             figures.append(_frf_figure(run.folder / "frf.png", frf, analysis))
-            if run.live_sink is not None:
+            if run.live_sink is not None and len(rig.sensors) >= 4:
                 _log_shapes(run, modes, model, rig.sensors)
 
     print(f"plate-modal: {design.n_experiments} blocks of {args.periods} x {period / rate:g} s, "
@@ -283,10 +286,10 @@ def _log_shapes(run: Experiment, modes: ModalResult, model, sensors: tuple[str, 
     on its mesh, to the run's Rerun recording."""
     import rerun as rr
 
-    from labrig.models import log_plate_modes
+    from labrig.models import PlateModel, log_plate_modes
 
     rec = run.live_sink.recording
-    if model is not None:
+    if isinstance(model, PlateModel):
         log_plate_modes(model, rec, n_modes=min(modes.n_modes, 12), entity="plate/fem_modes")
         centres = {p.name: (p.x_center_m, p.y_center_m) for p in model.patches}
     else:
