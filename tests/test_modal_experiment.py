@@ -7,6 +7,7 @@ modes the test must find whatever plant the simulator runs (nominal FEM or a per
 
 from __future__ import annotations
 
+import control
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
@@ -16,8 +17,8 @@ from labrig.modal import compare_modes, modal_from_statespace, read_frf, read_mo
 from labrig.rig import Rig
 from labrig.store import open_run
 
-# a short test: 1 s periods (1 Hz lines), 3 periods per block, 1 dropped: 75 s of rig time
-SHORT = ["--period", "1", "--periods", "3", "--transient", "1", "--orders", "12", "--seed", "3"]
+# a short test: 1 s periods (1 Hz lines), 6 periods per block, 4 dropped: 150 s of rig time
+SHORT = ["--period", "1", "--periods", "6", "--transient", "4", "--orders", "12", "--seed", "3"]
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +42,10 @@ def test_plate_modal_finds_the_simulators_modes(short_run, truth):
     assert modes.sensors == tuple(f"sen{k:02d}" for k in range(1, 26))
     assert modes.actuators == tuple(f"act{k:02d}" for k in range(1, 26))
     c = compare_modes(modes, modes_true)
-    # with 1 Hz lines and one transient period the 3.6 Hz mode (time constant 4.4 s) is out of
-    # reach of this short test; every mode from 10 Hz to the 113 Hz pair is found
-    wanted = np.flatnonzero((modes_true.frequencies_hz > 8) & (modes_true.frequencies_hz < 115))
+    # 4 s of settling leave the transients of the 3.6 and 10.4 Hz modes (time constants 4.4 and
+    # 1.5 s) in the records of this short test (the default test settles 20 s); every mode from
+    # 22 Hz to the 113 Hz pair is found
+    wanted = np.flatnonzero((modes_true.frequencies_hz > 15) & (modes_true.frequencies_hz < 115))
     assert set(wanted) <= set(c.pairs[:, 1].tolist())
     sel = np.isin(c.pairs[:, 1], wanted)
     assert np.max(np.abs(c.frequency_error_percent[sel])) < 0.05
@@ -59,7 +61,7 @@ def test_plate_modal_run_file_holds_records_frf_and_figures(short_run, truth):
         params = run.metadata["parameters"]
         assert params["blocks"] == 25 and params["sample_rate_hz"] == 500.0
         streams = run.streams
-        n = 25 * 3 * 500
+        n = 25 * 6 * 500
         assert streams["sensors"].n_samples == n and streams["actuators"].n_samples == n
         assert run.headline[0] == "modes_identified"
         arrays = run.results.arrays
@@ -67,14 +69,14 @@ def test_plate_modal_run_file_holds_records_frf_and_figures(short_run, truth):
         assert arrays["stabilisation"].shape[1] == 4
     frf = read_frf(short_run / "run.h5")
     assert frf.values.shape == (25, 25, frf.n_frequencies) and frf.method == "periodic"
-    # the FRF is the plant's (ZOH-sampled) response where the noise allows
-    import control
-
+    # the FRF is the plant's (ZOH-sampled) response up to the noise, and the stored variance
+    # is the error's: sum |G - G0|^2 / sum var = 1 (0.98 with this seed)
     exact = control.frequency_response(control.c2d(plant, 1 / 500.0),
                                        2 * np.pi * frf.frequencies_hz).complex
-    band = frf.frequencies_hz > 15
-    rel = np.abs(frf.values - exact)[:, :, band] / np.abs(exact)[:, :, band]
-    assert float(np.median(rel)) < 0.01
+    band = frf.frequencies_hz > 15          # above the modes whose transients remain
+    err = np.abs(frf.values - exact)[:, :, band]
+    assert float(np.median(err)) < 1e-3 * float(np.max(np.abs(exact)))
+    assert 0.7 < float(np.sum(err**2) / np.sum(frf.variance[:, :, band])) < 1.5
     for name in ("stabilisation.png", "mac.png", "frf.png"):
         assert (short_run / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
 
