@@ -32,7 +32,9 @@ logged to the run's Rerun recording on the plate: the identified shapes over the
 ``/plate/modal/mode_<k>`` and the FEM's on its mesh at ``/plate/fem_modes/mode_<k>``.
 
 The beam works too (2 actuators, 1 sensor: frequencies and damping, shapes of one point):
-``labrig run plate-modal --rig beam --rate 2000 --band 3 600 --period 1 --periods 6``.
+``labrig run plate-modal --rig beam --rate 2000 --band 3 600 --period 2 --periods 8 --transient 5
+--orders 40`` (two references give two poles per order, hence the higher orders) finds the five
+modes 10-457 Hz within 0.005 % of the FEM.
 
 Run: ``labrig run plate-modal [--rig plate] [--backend sim] [--out runs] [--quick]``.
 """
