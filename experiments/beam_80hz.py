@@ -57,6 +57,7 @@ from labrig import analysis
 from labrig.controllers import StateSpaceController
 from labrig.errors import LabrigError
 from labrig.experiment import Experiment, add_run_arguments
+from labrig.live import ExperimentView
 from labrig.loop import run_loop
 from labrig.modelfile import load_statespace
 from labrig.rig import Rig
@@ -156,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
                   "controller": str(source), "controller_order": controller.order,
                   "plant_source": plant_source, "sample_rate_hz": rate,
                   "before_window_s": list(before_window), "after_window_s": list(after_window)}
-        with Experiment("beam-80hz", rig=rig, params=params, out=out, live=args.live) as run:
+        view = ExperimentView(f"{args.frequency:g} Hz test", sensor=SENSOR,
+                              lockin_hz=args.frequency, actuator=CONTROL_ACTUATOR)
+        with Experiment("beam-80hz", rig=rig, params=params, out=out, live=args.live,
+                        live_options={"view": view}) as run:
             run.save_controller(CONTROLLER_NAME, controller_sys, source=str(source))
             res = run_loop(rig, controller, n_samples=n, sample_rate_hz=rate, paced=args.paced,
                            excitation={DISTURBANCE_ACTUATOR: disturbance},

@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from labrig.errors import LabrigError
-from labrig.live import LIVE_MODES, RIG_GRIDS, RerunSink, make_live_sink
+from labrig.live import LIVE_MODES, RerunSink, make_live_sink, rig_live_options
 from labrig.store import RunWriter
 
 VERSIONED = {
@@ -364,9 +364,7 @@ class Experiment:
     def _live_kwargs(self) -> dict[str, Any]:
         options: dict[str, Any] = {"run_id": self.id}
         if self.rig is not None:
-            grid = getattr(self.rig, "sensor_grid", None) or RIG_GRIDS.get(str(self.rig.name))
-            if grid is not None:
-                options["grid"] = tuple(grid)
+            options.update(rig_live_options(self.rig), rig_name=str(self.rig.name))
         options.update(self.live_options)
         return options
 

@@ -17,9 +17,10 @@ import control
 import h5py
 import numpy as np
 import pytest
-from test_live import blueprint_view_names, read_rrd, scalars
+from test_live import blueprint_view_names, envelope, read_rrd
 
 from labrig.experiment import Experiment, new_run_id
+from labrig.live import display_envelope
 from labrig.rig import Rig
 from labrig.store import RunFile, open_run, read_run
 
@@ -259,13 +260,15 @@ def test_real_simulated_beam_is_recorded_in_the_run_file_and_the_recording(
         events = [(e.kind, e.t) for e in back.events]
         assert ("controller_on", pytest.approx(0.3)) in events
         assert events[-1][0] == "safe_stop"
-    data = read_rrd(run.rrd_path)
-    _, y = scalars(data["/rig/sensor"])
-    np.testing.assert_array_equal(y, np.concatenate([first.sensor("sensor"),
-                                                     second.sensor("sensor")]))
-    _, u = scalars(data["/rig/act2"])
-    np.testing.assert_array_equal(u, np.concatenate([first.actuator("act2"),
-                                                     second.actuator("act2")]))
+    data = read_rrd(run.rrd_path)  # the display envelope: min/max per 2 ms of each stream
+    _, lo, hi = envelope(data["/rig/sensor"])
+    ref = [display_envelope(a.sensors[:, :1], 10) for a in (first, second)]
+    np.testing.assert_array_equal(lo, np.concatenate([r[0][:, 0] for r in ref]))
+    np.testing.assert_array_equal(hi, np.concatenate([r[1][:, 0] for r in ref]))
+    _, lo, hi = envelope(data["/rig/act2"])
+    ref = [display_envelope(a.actuators[:, 1:], 10) for a in (first, second)]
+    np.testing.assert_array_equal(lo, np.concatenate([r[0][:, 0] for r in ref]))
+    np.testing.assert_array_equal(hi, np.concatenate([r[1][:, 0] for r in ref]))
 
 
 CHILD = textwrap.dedent(
