@@ -13,8 +13,9 @@ viewer and the ``.rrd`` recording get what a screen can draw:
 - every ``spectrum_period_s`` (0.25 s), over the last ``spectrum_window_s`` of each sensor: the
   **amplitude spectrum in dB re 1 unit** on a log frequency axis limited to the rig's band,
   with its **peak hold** and the modes of the rig's model marked (a 2-D view: ``x`` is
-  :func:`spectrum_x` of the frequency, ``y`` is minus the level in dB; ``/spectrum/<sensor>``,
-  ``/spectrum/peak_hold/<sensor>``, ``/spectrum/modes``, ``/spectrum/axes``), the **lock-in
+  :func:`spectrum_x` of the frequency, ``y`` is minus the level in dB; ``/spectrum/sensors`` and
+  ``/spectrum/peak_hold`` hold one strip per sensor in stream order, ``/spectrum/focus`` the
+  experiment's sensor, ``/spectrum/modes``, ``/spectrum/axes``), the **lock-in
   amplitude** at an experiment's frequency (``/lockin/<sensor>``), and for a rig whose sensors
   form a grid (the plate's 5 x 5) the **RMS per patch** as a table (``/grid/rms``) and on the
   plate's 3-D mesh (``/plate``);
@@ -84,6 +85,8 @@ EVENT_LEVELS = {
 MARKED_EVENTS = ("controller_on", "controller_off", "amplifier_fault", "over_range", "aborted")
 #: Width of the spectrum's log frequency axis in view units (see :func:`spectrum_x`).
 SPECTRUM_WIDTH = 300.0
+#: Display columns of the spectrum: each draws the largest bin among those it covers.
+SPECTRUM_COLUMNS = 1000
 #: dB shown below the top of the spectrum's level axis.
 SPECTRUM_RANGE_DB = 120.0
 _PALETTE = np.array([
@@ -378,14 +381,14 @@ def default_blueprint(
         columns.append(rrb.TimeSeriesView(
             name=f"{view.actuator} against its limits ({env})", origin="/",
             contents=[f"+ /rig/{view.actuator}", f"+ /limits/{view.actuator}"]))
+    focus = (["+ /spectrum/focus/**"] if len(sensors) > 1
+             else ["+ /spectrum/sensors", "+ /spectrum/peak_hold"])
     experiment_tab = rrb.Horizontal(
         rrb.Vertical(*columns, row_shares=[2] + [1] * (len(columns) - 1)),
         rrb.Vertical(_spectrum_view(band, top_db, f"{view.sensor} spectrum, dB re 1 unit "
                                     f"({band[0]:g}-{band[1]:g} Hz, log; peak hold; modes)",
                                     ["+ /spectrum/axes/**", "+ /spectrum/modes/**",
-                                     f"+ /spectrum/{view.sensor}",
-                                     f"+ /spectrum/peak_hold/{view.sensor}",
-                                     "+ /spectrum/peak"]),
+                                     "+ /spectrum/peak"] + focus),
                      rrb.TextLogView(name="Events", origin="/events"), row_shares=[3, 1]),
         column_shares=[3, 2], name=view.title)
     return rrb.Blueprint(rrb.Tabs(experiment_tab, rig_tab, active_tab=0), collapse_panels=True)
@@ -901,7 +904,25 @@ class RerunSink:
                 [[x, -top + 3.0 + 5.0 * (k % 2)] for k, x in enumerate(mx)], radii=-0.1,
                 colors=[[200, 110, 0]], labels=[f"mode {f:.4g} Hz" for f in modes],
                 show_labels=True), static=True)
-        self._spectrum_bins: slice | None = None
+        colours = np.array([_colour(k) for k in range(len(self._sensors))], dtype=np.uint8)
+        faded = np.column_stack([colours, np.full(len(colours), 110, dtype=np.uint8)])
+        for path, colour, radius, order, names in (
+                ("/spectrum/sensors", colours, -1.0, 3.0, self._sensors),
+                ("/spectrum/peak_hold", faded, -0.75, 2.0,
+                 [f"{s} peak hold" for s in self._sensors])):
+            self.recording.log(path, rr.LineStrips2D.from_fields(
+                colors=colour, radii=radius, draw_order=order, labels=names,
+                show_labels=False), static=True)
+        if self.view is not None and self.view.sensor in self._sensors:
+            colour = colours[self._sensors.index(self.view.sensor)]
+            for name, alpha, radius, order in (("level", 255, -1.0, 3.0),
+                                               ("peak_hold", 110, -0.75, 2.0)):
+                self.recording.log(f"/spectrum/focus/{name}", rr.LineStrips2D.from_fields(
+                    colors=[[*colour.tolist(), alpha]], radii=radius, draw_order=order),
+                    static=True)
+        self.recording.log("/spectrum/peak", rr.Points2D.from_fields(
+            radii=-4.0, colors=[[0, 0, 0]], show_labels=True), static=True)
+        self._spectrum_bins = None
 
     def _update_spectrum(self, stream: _LiveStream, block: np.ndarray) -> None:
         """Keep the last window of sensor samples in a ring; every period, log the spectrum in dB
@@ -954,6 +975,8 @@ class RerunSink:
             i1 = int(np.searchsorted(freq, band[1] * (1 + 1e-9), side="right"))
             self._spectrum_bins = slice(max(i0, 1), i1)
             self._spectrum_xs = spectrum_x(freq[self._spectrum_bins], band).astype(np.float32)
+            column = np.floor(self._spectrum_xs * (SPECTRUM_COLUMNS / SPECTRUM_WIDTH))
+            self._spectrum_starts = np.flatnonzero(np.diff(column, prepend=-1.0))
         bins = self._spectrum_bins
         f, a = freq[bins], amp[bins]
         if self._peak_hold is None:
@@ -961,31 +984,32 @@ class RerunSink:
         else:
             np.maximum(self._peak_hold, a, out=self._peak_hold)
         floor = 10.0 ** ((self.top_db - SPECTRUM_RANGE_DB) / 20.0)
-        level = -20.0 * np.log10(np.maximum(a, floor))
-        held = -20.0 * np.log10(np.maximum(self._peak_hold, floor))
         xs = self._spectrum_xs
-        strip = np.empty((xs.size, 2), dtype=np.float32)
-        strip[:, 0] = xs
-        for k, channel in enumerate(self._sensors):
-            colour = _colour(k)
-            strip[:, 1] = level[:, k]
-            self.recording.log(f"/spectrum/{channel}", rr.LineStrips2D(
-                [strip], colors=[colour], radii=-1.0, draw_order=3.0,
-                labels=[channel], show_labels=False))
-            strip[:, 1] = held[:, k]
-            self.recording.log(f"/spectrum/peak_hold/{channel}", rr.LineStrips2D(
-                [strip], colors=[[*colour, 110]], radii=-0.75, draw_order=2.0,
-                labels=[f"{channel} peak hold"], show_labels=False))
-        k = (self._sensors.index(self.view.sensor)
-             if self.view is not None and self.view.sensor in self._sensors
+        for path, values in (("/spectrum/sensors", a), ("/spectrum/peak_hold", self._peak_hold)):
+            self._log_strips(path, *_column_peaks(xs, values, self._spectrum_starts, floor))
+        focus = self.view.sensor if self.view is not None else None
+        if focus in self._sensors and len(self._sensors) > 1:
+            k = self._sensors.index(focus)
+            for path, values in (("/spectrum/focus/level", a[:, k : k + 1]),
+                                 ("/spectrum/focus/peak_hold", self._peak_hold[:, k : k + 1])):
+                self._log_strips(path, *_column_peaks(xs, values, self._spectrum_starts, floor))
+        k = (self._sensors.index(focus) if focus in self._sensors
              else int(np.argmax(a.max(axis=0))))
         j = int(np.argmax(a[:, k]))
         unit = self._sensor_units[k]
-        self.recording.log("/spectrum/peak", rr.Points2D(
-            [[xs[j], -20.0 * math.log10(max(a[j, k], floor))]], radii=-4.0,
-            colors=[[0, 0, 0]], show_labels=True,
+        peak_db = 20.0 * math.log10(max(a[j, k], floor))
+        self.recording.log("/spectrum/peak", rr.Points2D.from_fields(
+            positions=np.array([[xs[j], -peak_db]], dtype=np.float32),
             labels=[f"{self._sensors[k]} peak {f[j]:.4g} Hz: {a[j, k]:.4g} {unit} "
-                    f"({20.0 * math.log10(max(a[j, k], floor)):.1f} dB)"]))
+                    f"({peak_db:.1f} dB)"]))
+
+    def _log_strips(self, path: str, xs: np.ndarray, ys: np.ndarray) -> None:
+        """One line strip per column of ``xs`` and ``ys`` (positions; levels as -dB), as one
+        row of ``path`` (colours, widths and names are static, logged with the axes)."""
+        points = np.empty((ys.shape[1], ys.shape[0], 2), dtype=np.float32)
+        points[:, :, 0] = xs.T
+        points[:, :, 1] = ys.T
+        self.recording.log(path, rr.LineStrips2D.from_fields(strips=points))
 
     def _log_plate(self, rms: np.ndarray, grid: tuple[int, int]) -> None:
         """The plate as a 3-D mesh: a grey plate, and each patch a quad lifted in proportion to
@@ -1024,6 +1048,20 @@ class RerunSink:
         self.recording.log("/plate/scale", rr.TextDocument(
             f"height and colour: RMS per patch over the last {self.spectrum_window_s:g} s, "
             f"0 (purple) to {top:.4g} (yellow, {self._sensors[k]})"))
+
+
+def _column_peaks(xs: np.ndarray, amplitude: np.ndarray, starts: np.ndarray, floor: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The spectrum as drawn: for each display column (the bins from ``starts[i]`` up to the
+    next start), the bin of the largest amplitude per channel, at its own position, as ``-dB``
+    (at least ``floor``). Returns ``(x, -level_db)``, each of shape (columns, channels)."""
+    n = amplitude.shape[0]
+    top = np.maximum.reduceat(amplitude, starts, axis=0)
+    lengths = np.diff(np.append(starts, n))
+    is_top = amplitude == np.repeat(top, lengths, axis=0)
+    index = np.where(is_top, np.arange(n)[:, None], n)
+    first = np.minimum.reduceat(index, starts, axis=0)
+    return xs[first], -20.0 * np.log10(np.maximum(top, floor))
 
 
 def _role(stream: str) -> str:

@@ -40,7 +40,10 @@ import os
 import socket
 import threading
 import time
+import zlib
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -159,8 +162,10 @@ class RunWriter:
     """Write one run file in SWMR mode while the run goes; implements :class:`labrig.sink.Sink`.
 
     ``metadata`` becomes root attributes (strings, numbers, string lists; dicts and other lists
-    are stored as JSON text). Samples are buffered a chunk at a time and written as whole
-    compressed chunks (gzip level ``compression_level`` with shuffle); a timer thread flushes the
+    are stored as JSON text). Samples are buffered a chunk at a time; each whole chunk is
+    shuffled and deflated (gzip level ``compression_level``, the dataset's own filters) in a
+    compressor thread, so the caller does not wait for zlib, and written as stored bytes
+    (``write_direct_chunk``); a flush writes every finished chunk first. A timer thread flushes the
     file at least every ``flush_interval_s`` seconds, so a reader sees data at most that old and a
     killed writer loses at most that much. :meth:`close` records the final status.
 
@@ -207,6 +212,8 @@ class RunWriter:
         self._closed = False
         self._dirty = False
         self._events_written = 0
+        self._compressor: ThreadPoolExecutor | None = None
+        self._in_flight: deque[tuple[_StreamState, int, Future]] = deque()
         base = {
             "experiment": "",
             "run_id": "",
@@ -335,19 +342,17 @@ class RunWriter:
             i = 0
             while i < n:
                 if state.fill == 0 and n - i >= state.rows:
-                    whole = (n - i) // state.rows * state.rows
-                    self._write_rows(state, state.committed, block[i : i + whole])
-                    state.committed += whole
-                    i += whole
+                    self._submit_chunk(state, block[i : i + state.rows])
+                    i += state.rows
                     continue
                 take = min(n - i, state.rows - state.fill)
                 state.buffer[state.fill : state.fill + take] = block[i : i + take]
                 state.fill += take
                 i += take
                 if state.fill == state.rows:
-                    self._write_rows(state, state.committed, state.buffer)
-                    state.committed += state.rows
+                    self._submit_chunk(state, state.buffer)
                     state.fill = 0
+            self._write_compressed(wait=False)
             self._dirty = True
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 self._flush_locked()
@@ -469,6 +474,9 @@ class RunWriter:
                 self._file.flush()
             finally:
                 self._closed = True
+                self._in_flight.clear()
+                if self._compressor is not None:
+                    self._compressor.shutdown(wait=True)
                 self._file.close()
         if self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
@@ -509,7 +517,30 @@ class RunWriter:
             state.dataset.resize((end, state.channels))
         state.dataset[start:end] = rows
 
+    def _submit_chunk(self, state: _StreamState, rows: np.ndarray) -> None:
+        """Hand one whole chunk (``state.rows`` rows, the next after ``state.committed``) to the
+        compressor thread; it is written by :meth:`_write_compressed`."""
+        if self._compressor is None:
+            self._compressor = ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix=f"RunWriter-deflate:{self.path.name}")
+        chunk = np.array(rows, dtype="<f8", order="C", copy=True)
+        future = self._compressor.submit(_deflate_chunk, chunk, self.compression_level)
+        self._in_flight.append((state, state.committed, future))
+        state.committed += state.rows
+
+    def _write_compressed(self, wait: bool) -> None:
+        """Write the chunks the compressor has finished, in order (all of them when ``wait``):
+        resize the dataset to the chunk's end and write its bytes as they are stored."""
+        while self._in_flight and (wait or self._in_flight[0][2].done()):
+            state, start, future = self._in_flight.popleft()
+            data = future.result()
+            end = start + state.rows
+            if state.dataset.shape[0] < end:
+                state.dataset.resize((end, state.channels))
+            state.dataset.id.write_direct_chunk((start, 0), data, filter_mask=0)
+
     def _write_pending(self, state: _StreamState) -> None:
+        self._write_compressed(wait=True)
         if state.fill:
             self._write_rows(state, state.committed, state.buffer[: state.fill])
 
@@ -531,6 +562,14 @@ class RunWriter:
                 overdue = time.monotonic() - self._last_flush >= self.flush_interval_s
                 if self._dirty and overdue:
                     self._flush_locked()
+
+
+def _deflate_chunk(chunk: np.ndarray, level: int) -> bytes:
+    """A chunk of float64 samples as HDF5 stores it through the run file's filter pipeline:
+    the shuffle filter (byte k of every value together, k = 0..7), then deflate (zlib stream) at
+    ``level``. Runs in the compressor thread; zlib releases the GIL while it compresses."""
+    shuffled = chunk.view(np.uint8).reshape(-1, 8).T.tobytes()
+    return zlib.compress(shuffled, level)
 
 
 def _check_result_name(name: str) -> None:

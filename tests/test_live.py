@@ -71,9 +71,9 @@ def envelope(entity: dict[str, list]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return t[order], rows[order, 0], rows[order, 1]
 
 
-def strip_of(entity: dict[str, list], row: int = -1) -> np.ndarray:
-    """The first line strip of a LineStrips2D entity's row, shape (points, 2)."""
-    return np.array(entity["LineStrips2D:strips"][row][0], dtype=float)
+def strip_of(entity: dict[str, list], row: int = -1, strip: int = 0) -> np.ndarray:
+    """Line strip ``strip`` of a LineStrips2D entity's row ``row``, shape (points, 2)."""
+    return np.array(entity["LineStrips2D:strips"][row][strip], dtype=float)
 
 
 def test_recording_holds_the_display_envelope_with_minmax_aggregation_and_events(
@@ -167,15 +167,28 @@ def test_plate_spectrum_in_db_peak_hold_and_rms_per_patch_on_table_and_mesh(
     np.testing.assert_allclose(z[:, 0] / z[:, 0].max(), rms / rms.max(), rtol=1e-6)
     assert len(data["/plate/patches"]["Mesh3D:vertex_colors"][-1]) == 100
     # the spectrum: x = spectrum_x(f), y = -dB
-    first = strip_of(data["/spectrum/sen07"], 0)
-    last = strip_of(data["/spectrum/sen07"])
-    held = strip_of(data["/spectrum/peak_hold/sen07"])
-    f = np.arange(2, 501, dtype=float)  # the bins of a 1 s window inside the band
-    np.testing.assert_allclose(first[:, 0], spectrum_x(f, band), rtol=1e-6, atol=1e-4)
+    first = strip_of(data["/spectrum/sensors"], 0, strip=6)
+    last = strip_of(data["/spectrum/sensors"], strip=6)
+    held = strip_of(data["/spectrum/peak_hold"], strip=6)
+    assert len(data["/spectrum/sensors"]["LineStrips2D:strips"][-1]) == 25
+    assert data["/spectrum/sensors"]["LineStrips2D:labels"] == [channels]
+    # each of the 1000 display columns draws the largest bin it covers, at that bin
+    bins = np.arange(2, 501)  # the bins of a 1 s window inside the band (1 Hz apart)
+    x_bins = spectrum_x(bins.astype(float), band)
+    column = np.floor(x_bins * 1000 / 300)
+    reference = amplitude_spectrum(y[: int(fs), 6], fs)[1][bins, 0]
+    assert len(first) == len(np.unique(column)) < len(bins)
+    for point, c in zip(first, np.unique(column), strict=True):
+        inside = column == c
+        k = np.flatnonzero(inside)[np.argmax(reference[inside])]
+        assert point[0] == pytest.approx(x_bins[k], abs=1e-4)
+        floor_db = sink.top_db - 120.0  # levels below the axis are drawn at its bottom
+        assert -point[1] == pytest.approx(max(20 * np.log10(reference[k]), floor_db), abs=1e-4)
     assert first[:, 0].min() == pytest.approx(0.0) and first[:, 0].max() == pytest.approx(300.0)
     j = int(np.argmin(first[:, 1]))
-    assert f[j] == f_hz and -first[j, 1] == pytest.approx(20 * np.log10(amplitudes[6]),
-                                                          abs=1e-4)
+    f = 10 ** (np.log10(band[0]) + first[:, 0] / 300.0 * np.log10(band[1] / band[0]))
+    assert f[j] == pytest.approx(f_hz)
+    assert -first[j, 1] == pytest.approx(20 * np.log10(amplitudes[6]), abs=1e-4)
     spectrum_now = amplitude_spectrum(window, fs)[1][40, 6]
     assert -last[j, 1] == pytest.approx(20 * np.log10(spectrum_now), abs=1e-4)
     assert -held[j, 1] == pytest.approx(20 * np.log10(amplitudes[6]), abs=1e-4)
@@ -370,7 +383,7 @@ def test_beam_run_display_envelope_spectrum_and_lockin_agree_with_the_run_file(
         np.testing.assert_array_equal(hi, hi_ref[:, 0])
         np.testing.assert_array_equal(times, np.round(np.arange(0, n, per) / fs * 1e9))
     # the spectrum's peak is the lock-in amplitude over the same window
-    spectrum = data["/spectrum/sensor"]
+    spectrum = data["/spectrum/sensors"]
     last = int(round(spectrum["time"][-1] * 1e-9 * fs))
     window = y[last + 1 - int(fs) : last + 1, 0]
     lockin, _ = amplitude_at(window, fs, 80.0)

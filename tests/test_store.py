@@ -121,6 +121,37 @@ def test_layout_is_plain_hdf5_with_gzip_shuffle_chunks(tmp_path: Path) -> None:
         assert set(model) == {"A", "B", "C", "D"} and model.attrs["dt"] == 0.0
 
 
+def test_chunks_deflated_in_the_compressor_thread_decode_through_hdf5s_own_filters(
+        tmp_path: Path) -> None:
+    """Whole chunks go to HDF5 as stored bytes (shuffled and deflated by the writer's compressor
+    thread); HDF5's own shuffle and deflate filters must decode them to the samples, for chunks
+    filled block by block, chunks written straight from a long block, and the last partial
+    chunk (written through the filters at close); a flush writes every finished chunk."""
+    rng = np.random.default_rng(5)
+    path = tmp_path / "run.h5"
+    blocks = [rng.standard_normal((n, 25)) for n in (100, 2048 * 3 + 7, 1, 2040, 500)]
+    with RunWriter(path, {"experiment": "deflate"}, compression_level=6) as w:
+        w.open_stream("sensors", [f"sen{i:02d}" for i in range(1, 26)], ["V"] * 25, 10_000.0)
+        rows = w._streams["sensors"].rows
+        w.write_block("sensors", blocks[0])
+        w.write_block("sensors", blocks[1])
+        w.flush()
+        assert w.samples_flushed == {"sensors": sum(len(b) for b in blocks[:2])}
+        with h5py.File(path, "r", swmr=True) as live:  # what a reader sees after the flush
+            np.testing.assert_array_equal(live["/streams/sensors/data"][: 3 * rows],
+                                          np.vstack(blocks[:2])[: 3 * rows])
+        for block in blocks[2:]:
+            w.write_block("sensors", block)
+    expected = np.vstack(blocks)
+    with h5py.File(path, "r") as f:
+        data = f["/streams/sensors/data"]
+        assert data.shape == expected.shape and data.chunks == (rows, 25)
+        np.testing.assert_array_equal(data[()], expected)
+        mask, stored = data.id.read_direct_chunk((rows, 0))
+        assert mask == 0 and len(stored) < rows * 25 * 8  # compressed, every filter applied
+        assert data.compression_opts == 6
+
+
 def test_modelfile_reads_models_from_a_run_file(tmp_path: Path) -> None:
     path = tmp_path / "run.h5"
     plant = control.ss([[-2.0, 0.0], [0.0, -3.0]], [[1.0], [1.0]], [[1.0, 1.0]], [[0.0]], 0.001,
