@@ -662,16 +662,21 @@ class RerunSink:
             per_interval=per_interval, batch_intervals=batch,
             rest=np.empty((0, len(channels))), absmax=np.zeros(len(channels)))
         if role == "sensors":
+            previous = self._streams.get(self._sensor_stream) if self._sensor_stream else None
             self._sensor_stream = name
+            continues = (previous is not None and previous.name != name
+                         and channels == self._sensors
+                         and previous.sample_rate_hz == float(sample_rate_hz))
             self._sensors = channels
             self._sensor_units = units
-            window = max(2, round(self.spectrum_window_s * sample_rate_hz))
-            self._ring = np.zeros((window, len(channels)))
-            self._ring_pos = 0
-            self._ring_fill = 0
-            self._since_spectrum = 0
-            self._peak_hold = None
-            self._log_spectrum_axes(float(sample_rate_hz), window)
+            if not continues:  # a next acquisition of the same sensors keeps window and hold
+                window = max(2, round(self.spectrum_window_s * sample_rate_hz))
+                self._ring = np.zeros((window, len(channels)))
+                self._ring_pos = 0
+                self._ring_fill = 0
+                self._since_spectrum = 0
+                self._peak_hold = None
+                self._log_spectrum_axes(float(sample_rate_hz), window)
         elif role == "actuators":
             self._actuators = channels
             self._limit_paths = self._limits_to_draw(channels)
