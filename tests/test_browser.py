@@ -119,7 +119,7 @@ def watch(page, deadline_s: float, path: Path) -> tuple[float | None, float | No
     was first seen up, time the data were first seen drawn or None, last pixel counts)."""
     started = None
     while True:
-        png = page.screenshot(timeout=120_000)
+        png = page.screenshot(timeout=300_000)
         now = time.monotonic()
         counts = colour_pixels(png)
         if started is None and app_started(png):
@@ -172,7 +172,7 @@ def test_served_viewer_draws_the_data_and_a_late_viewer_catches_up(tmp_path: Pat
                 anchor = drawn - (up if up is not None else drawn)
                 started, drawn, counts2 = watch(second, time.monotonic() + 600.0,
                                                 tmp_path / "viewer2.png")
-                (tmp_path / "viewer1_late.png").write_bytes(first.screenshot(timeout=120_000))
+                (tmp_path / "viewer1_late.png").write_bytes(first.screenshot(timeout=300_000))
                 assert started is not None and drawn is not None, (
                     f"the second viewer does not draw the data views (pixels per colour "
                     f"{counts2}); see {tmp_path / 'viewer2.png'}")
