@@ -55,8 +55,11 @@ nav:
   - Guides:
       - Rigs and calibrations: rigs.md
       - Runs and live view: runs.md
+      - Live dashboards: live.md
+      - The real-time worker: realtime.md
       - Identification: identification.md
       - Models and the ANSYS route: models.md
+      - Experimental modal analysis: modal.md
       - Synthesis: synthesis.md
       - The lab's experiments: experiments.md
       - Hardware backends: hardware.md

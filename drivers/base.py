@@ -268,3 +268,22 @@ class TrafficLogging(Protocol):
 
     def stop_traffic_log(self) -> Path | None:
         """Stop the log; returns its path (``None`` without one)."""
+
+
+@runtime_checkable
+class ShowsLogs(Protocol):
+    """A backend module that writes logs next to run files and can summarise them for
+    ``labrig show`` (``drivers.canamp``: its CAN traffic logs).
+
+    Example:
+        >>> import drivers.sim
+        >>> isinstance(drivers.sim, ShowsLogs)
+        False
+    """
+
+    def is_log(self, path: str | Path) -> bool:
+        """Whether ``path`` is a log this backend writes."""
+
+    def log_summary(self, path: str | Path, settings: dict) -> str:
+        """The text ``labrig show`` prints for the log ``path`` (``settings``: the backend's
+        table of the run's calibration)."""

@@ -156,6 +156,12 @@ class Worker:
             from labrig.realtime.opening import open_drivers
 
             cal = load_calibration(spec["calibration_path"])
+            # every object of the imports moves to the permanent generation now, before a driver
+            # thread (a CAN heartbeat) exists: the collection at each run's start then only
+            # walks what was made since, instead of holding the interpreter for ~55 ms while
+            # the heartbeat thread waits
+            gc.collect()
+            gc.freeze()
             opened = open_drivers(cal, spec["daq_backend"], spec["amp_backend"], spec["plant"])
         except BaseException as exc:  # noqa: BLE001 - reported to the host, which raises it
             self.conn.send(("error", type(exc).__name__, str(exc), _pickled(exc)))
