@@ -262,8 +262,10 @@ def test_closed_loop_matches_python_control_feedback(dt):
     got = np.asarray(control.frequency_response(T, w, squeeze=False).complex)
     want_y = np.asarray(control.frequency_response(ref, w, squeeze=False).complex)
     want_u = np.asarray(control.frequency_response(u_ref, w, squeeze=False).complex)
-    np.testing.assert_allclose(got[:3], want_y, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(got[3:], want_u[[1, 0]], rtol=1e-9, atol=1e-12)
+    # the reference is a series of a feedback: its own rounding reaches ~1e-8 relative on this
+    # random pair, depending on the BLAS build and thread count (7.7e-9 seen in a fresh CI venv)
+    np.testing.assert_allclose(got[:3], want_y, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(got[3:], want_u[[1, 0]], rtol=1e-7, atol=1e-12)
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(T.A)),
                                np.sort_complex(ref.poles()), rtol=1e-8, atol=1e-10)
 

@@ -117,9 +117,19 @@ def watch(page, deadline_s: float, path: Path) -> tuple[float | None, float | No
     """Screenshot ``page`` until it draws the data (:func:`data_drawn`) or ``deadline_s``
     (monotonic) passes; the last screenshot is saved to ``path``. Returns (time the application
     was first seen up, time the data were first seen drawn or None, last pixel counts)."""
+    from playwright.sync_api import Error as PlaywrightError
+
     started = None
     while True:
-        png = page.screenshot(timeout=300_000)
+        try:
+            png = page.screenshot(timeout=300_000)
+        except PlaywrightError as exc:
+            # Chromium refuses a capture while the viewer re-creates its canvas (seen once in
+            # CI): no frame this round; a page that never yields one still fails at the deadline
+            if "Unable to capture screenshot" not in str(exc) or time.monotonic() > deadline_s:
+                raise
+            time.sleep(0.5)
+            continue
         now = time.monotonic()
         counts = colour_pixels(png)
         if started is None and app_started(png):
