@@ -28,12 +28,17 @@ def _capture_problem(monkeypatch):
     return seen
 
 
-@pytest.mark.parametrize("focus", ["simulation", "prediction"])
-def test_analytic_jacobian_matches_finite_differences(monkeypatch, focus):
+@pytest.mark.parametrize("focus, min_damping", [
+    ("simulation", pem_module.MIN_DAMPING), ("prediction", pem_module.MIN_DAMPING),
+    ("simulation", 0.05),  # a damping floor that matters: its term of the Jacobian
+])
+def test_analytic_jacobian_matches_finite_differences(monkeypatch, focus, min_damping):
     sys, K = innovations_system()
     data, _ = innovations_record(sys, K, 400, 0.3, 3)
     seen = _capture_problem(monkeypatch)
-    pem(data, 6, focus=focus, max_evaluations=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # modes may end at a 5 % floor
+        pem(data, 6, focus=focus, max_evaluations=2, min_damping=min_damping)
     x0 = seen["x0"]
     jac = seen["jac"](x0)
     num = np.empty_like(jac)
@@ -268,27 +273,6 @@ def test_the_floor_does_not_bias_a_lightly_damped_mode_above_it(zeta_true):
         floored = pem(data, 4, focus="simulation", min_damping=4 * zeta_true)
     (mode,) = floored.modes_at_bound()
     assert mode.damping_ratio == pytest.approx(4 * zeta_true, rel=1e-2)
-
-
-def test_floor_derivatives_match_finite_differences(monkeypatch):
-    """The analytic Jacobian with a floor that matters (5 % damping floor on a 4th-order
-    model)."""
-    sys, K = innovations_system()
-    data, _ = innovations_record(sys, K, 400, 0.3, 3)
-    seen = _capture_problem(monkeypatch)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # modes may end at so high a floor
-        pem(data, 6, focus="simulation", max_evaluations=2, min_damping=0.05)
-    x0 = seen["x0"]
-    jac = seen["jac"](x0)
-    num = np.empty_like(jac)
-    for i in range(x0.size):
-        h = 1e-6 * max(1.0, abs(x0[i]))
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += h
-        xm[i] -= h
-        num[:, i] = (seen["fun"](xp) - seen["fun"](xm)) / (2 * h)
-    assert np.max(np.abs(jac - num)) < 1e-6 * np.max(np.abs(jac))
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.0, "x", None])
