@@ -25,7 +25,17 @@ def _as_2d(a: ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
-def _names(names: Sequence[str] | None, n: int, prefix: str, argument: str) -> tuple[str, ...]:
+def channel_names(names: Sequence[str] | str | None, n: int, prefix: str,
+                  argument: str) -> tuple[str, ...]:
+    """``n`` unique channel names: ``names`` checked, or ``prefix1 .. prefixn`` when it is None.
+
+    Examples
+    --------
+    >>> channel_names(None, 2, "u", "input_names")
+    ('u1', 'u2')
+    >>> channel_names("y", 1, "y", "output_names")
+    ('y',)
+    """
     if names is None:
         return tuple(f"{prefix}{i + 1}" for i in range(n))
     if isinstance(names, str):
@@ -89,8 +99,8 @@ class IdData:
             raise ValueError(f"dt must be a positive sample time in seconds, got {dt!r}") from None
         if not np.isfinite(dtf) or dtf <= 0:
             raise ValueError(f"dt must be a positive sample time in seconds, got {dt!r}")
-        inames = _names(input_names, uu.shape[1], "u", "input_names")
-        onames = _names(output_names, yy.shape[1], "y", "output_names")
+        inames = channel_names(input_names, uu.shape[1], "u", "input_names")
+        onames = channel_names(output_names, yy.shape[1], "y", "output_names")
         if set(inames) & set(onames):
             both = sorted(set(inames) & set(onames))
             raise ValueError(f"input_names and output_names overlap: {both}")

@@ -54,6 +54,7 @@ import scipy.signal
 from numpy.typing import ArrayLike
 
 from labrig.errors import LabrigError
+from labrig.ident.data import channel_names
 from labrig.ident.signals import Excitation, check_limits, multisine
 
 __all__ = ["FRF_KIND", "FrequencyResponse", "OrthogonalMultisine", "frf_periodic", "frf_random",
@@ -61,19 +62,6 @@ __all__ = ["FRF_KIND", "FrequencyResponse", "OrthogonalMultisine", "frf_periodic
 
 #: Value of the ``kind`` attribute of a stored FRF: the layout's name and version.
 FRF_KIND = "labrig.modal.FrequencyResponse/1"
-
-
-def _names(names: Sequence[str] | None, n: int, prefix: str, argument: str) -> tuple[str, ...]:
-    if names is None:
-        return tuple(f"{prefix}{i + 1}" for i in range(n))
-    if isinstance(names, str):
-        names = [names]
-    out = tuple(str(s) for s in names)
-    if len(out) != n:
-        raise ValueError(f"{argument} must name {n} channels, got {len(out)}: {list(out)}")
-    if len(set(out)) != n:
-        raise ValueError(f"{argument} must be unique, got {list(out)}")
-    return out
 
 
 def _as_2d(a: ArrayLike, name: str) -> np.ndarray:
@@ -155,8 +143,8 @@ class FrequencyResponse:
             if value is not None:
                 value.setflags(write=False)
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "inputs", _names(inputs, h.shape[1], "u", "inputs"))
-        object.__setattr__(self, "outputs", _names(outputs, h.shape[0], "y", "outputs"))
+        object.__setattr__(self, "inputs", channel_names(inputs, h.shape[1], "u", "inputs"))
+        object.__setattr__(self, "outputs", channel_names(outputs, h.shape[0], "y", "outputs"))
         object.__setattr__(self, "method", str(method))
         object.__setattr__(self, "n_averages", int(n_averages))
         object.__setattr__(self, "sample_rate_hz", float(sample_rate_hz))
@@ -455,9 +443,9 @@ def orthogonal_multisine(
     if isinstance(inputs, (int, np.integer)) and not isinstance(inputs, bool):
         if inputs < 1:
             raise ValueError(f"inputs must be >= 1 or a list of names, got {inputs}")
-        names = _names(None, int(inputs), "u", "inputs")
+        names = channel_names(None, int(inputs), "u", "inputs")
     else:
-        names = _names(list(inputs), len(list(inputs)), "u", "inputs")  # type: ignore[arg-type]
+        names = channel_names(list(inputs), len(list(inputs)), "u", "inputs")  # type: ignore[arg-type]
         if not names:
             raise ValueError("inputs must name at least one input")
     if isinstance(n_transient, bool) or not isinstance(n_transient, (int, np.integer)) \
@@ -609,8 +597,8 @@ def frf_periodic(
         s2 = np.var(E, axis=1, ddof=1)                         # (line, out, exp), |.|^2 sense
         variance = np.einsum("koe,kei->koi", s2, np.abs(V) ** 2) / P
         variance = np.transpose(variance, (1, 2, 0))
-    names_in = _names(input_names, n_in, "u", "input_names")
-    names_out = _names(output_names, n_out, "y", "output_names")
+    names_in = channel_names(input_names, n_in, "u", "input_names")
+    names_out = channel_names(output_names, n_out, "y", "output_names")
     return FrequencyResponse(k * rate / period, np.transpose(G, (1, 2, 0)), names_in, names_out,
                              variance, None, "periodic", P, rate)
 
@@ -746,7 +734,7 @@ def frf_random(
         variance = None
     freqs = np.arange(1, nperseg // 2 + 1) * rate / nperseg
     return FrequencyResponse(
-        freqs, np.transpose(H, (1, 2, 0)), _names(input_names, n_in, "u", "input_names"),
-        _names(output_names, n_out, "y", "output_names"),
+        freqs, np.transpose(H, (1, 2, 0)), channel_names(input_names, n_in, "u", "input_names"),
+        channel_names(output_names, n_out, "y", "output_names"),
         None if variance is None else np.transpose(variance, (1, 2, 0)), coherence.T,
         estimator, n_seg, rate)

@@ -42,23 +42,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from labrig.errors import LabrigError
+from labrig.ident.data import channel_names
 
 __all__ = ["KIND", "ModalResult", "modal_from_poles", "modal_from_statespace",
            "read_modal_result"]
 
 #: Value of the ``kind`` attribute of ``NAME_modes``: the layout's name and version.
 KIND = "labrig.modal.ModalResult/1"
-
-
-def _names(names: Sequence[str], n: int, argument: str) -> tuple[str, ...]:
-    if isinstance(names, str):
-        names = [names]
-    out = tuple(str(s) for s in names)
-    if len(out) != n:
-        raise ValueError(f"{argument} must name {n} channels, got {len(out)}: {list(out)}")
-    if len(set(out)) != n:
-        raise ValueError(f"{argument} must be unique, got {list(out)}")
-    return out
 
 
 def normalise_shapes(shapes: ArrayLike, participation: ArrayLike | None = None
@@ -135,7 +125,7 @@ class ModalResult:
         phi = np.array(shapes, dtype=complex, ndmin=2)
         if phi.ndim != 2 or phi.shape[1] != f.size:
             raise ValueError(f"shapes must be (n_sensors, n_modes={f.size}), got {phi.shape}")
-        sen = _names(sensors, phi.shape[0], "sensors")
+        sen = channel_names(sensors, phi.shape[0], "s", "sensors")
         part = None
         act: tuple[str, ...] = ()
         if participation is not None:
@@ -143,7 +133,7 @@ class ModalResult:
             if part.ndim != 2 or part.shape[1] != f.size:
                 raise ValueError(f"participation must be (n_actuators, n_modes={f.size}), got "
                                  f"{part.shape}")
-            act = _names(actuators, part.shape[0], "actuators")
+            act = channel_names(actuators, part.shape[0], "a", "actuators")
         elif len(actuators):
             raise ValueError("actuators are named but participation is None")
         order = np.argsort(f, kind="stable")
